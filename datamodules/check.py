@@ -2,14 +2,22 @@
 
 For each split it lists the samples the dataset class finds, compares the
 count with the official one, then decodes every sample (``--limit`` to stop
-early) and reports the first file that is missing or unreadable. Exit code 0
-when every checked split is usable, 1 when one is not, 2 for bad arguments.
+early) and reports the first file that is missing or unreadable, and how many
+ground-truth pixels are valid: stored NaN/inf (and values a dataset's rules
+reject) are marked invalid by the datasets, left out of loss and metrics, and
+counted here, never refused. Exit code 0 when every checked split is usable, 1
+when one is not, 2 for bad arguments.
+
+:func:`check_training_crops` is the setup-time check of ``geovit fit``: a
+training crop that a dataset's images cannot give stops the run before its
+first step.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +39,8 @@ class SplitReport:
     official: int | None
     checked: int = 0  # samples decoded
     error: str | None = None  # first failure, naming the file
+    target_pixels: int = 0  # ground-truth pixels of the decoded samples
+    valid_pixels: int = 0  # of which valid
 
     @property
     def usable(self) -> bool:
@@ -44,6 +54,12 @@ class SplitReport:
         if self.usable and self.found is not None and self.official not in (None, self.found):
             note = f" (differs from the official {self.official})"
         line = f"{self.split:<12} found {found:>7} official {official:>7}  {status}{note}"
+        if self.target_pixels:
+            invalid = self.target_pixels - self.valid_pixels
+            line += (
+                f"\n    ground truth: {self.valid_pixels} of {self.target_pixels} px valid "
+                f"({invalid} invalid: not measured, NaN/inf or out of range)"
+            )
         if self.error:
             line += f"\n    first problem: {self.error}"
         return line
@@ -78,14 +94,53 @@ def check_split(
     task = progress.add_task(f"{cls.name} {split}", total=total) if progress else None
     for index in range(total):
         try:
-            dataset.read(index)
+            sample = dataset.read(index)
         except (DatasetError, FormatError, OSError, ValueError) as err:
             report.error = f"sample {index}: {err}"
             break
         report.checked += 1
+        if "valid" in sample:
+            report.target_pixels += int(sample["valid"].size)
+            report.valid_pixels += int(sample["valid"].sum())
         if progress is not None and task is not None:
             progress.advance(task)
     return report
+
+
+def probe_indices(length: int, probes: int) -> list[int]:
+    """Up to ``probes`` sample indices spread over ``range(length)``: first, ..., last."""
+    if length <= 0 or probes <= 0:
+        return []
+    if probes == 1 or length == 1:
+        return [0]
+    return sorted({round(i * (length - 1) / (probes - 1)) for i in range(probes)})
+
+
+def check_training_crops(datasets: Iterable[GeometryDataset], *, probes: int = 3) -> None:
+    """Refuse a training crop that a dataset's images cannot give, before training starts.
+
+    For each dataset whose ``transform`` has ``check_sizes`` (every GeoViT augmentor), the
+    image sizes of ``probes`` samples (first, middle, last) are read and handed to it. A probe
+    that fails to decode is left to the training loop's policy for bad samples.
+
+    Raises:
+        ValueError: from ``check_sizes``, naming the dataset, the crop and the image sizes.
+    """
+    seen: set[int] = set()
+    for dataset in datasets:
+        check = getattr(dataset.transform, "check_sizes", None)
+        if check is None or id(dataset) in seen:
+            continue
+        seen.add(id(dataset))
+        sizes = {}
+        for index in probe_indices(len(dataset), probes):
+            try:
+                sample = dataset.read(index)
+            except (DatasetError, FormatError, OSError):
+                continue
+            meta = sample.get("meta") or {}
+            sizes[str(meta.get("id", index))] = tuple(sample["image1"].shape[:2])
+        check(dataset.name, sizes)
 
 
 def main(argv: list[str] | None = None) -> int:

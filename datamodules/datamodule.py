@@ -8,26 +8,42 @@ predict sets. Every evaluation batch carries its set name in
 Distributed use: the training loader uses :class:`~datamodules.sampling.TrainSampler`
 and evaluation loaders :class:`~datamodules.sampling.EvalShardSampler`, which
 shard by ``torch.distributed`` rank themselves. Run the Trainer with
-``use_distributed_sampler=False`` (GeoViT's trainer configs do), otherwise
-Lightning wraps these samplers in a padding ``DistributedSampler`` and
-evaluation counts some samples twice.
+``use_distributed_sampler=False`` (GeoViT's CLI default): with ``True`` Lightning
+wraps these samplers in a padding ``DistributedSampler`` that would count some
+evaluation samples twice, so GeometryTask refuses that setting on more than one
+process, and an evaluation pass whose synced sample count differs from the set
+size stops with an error.
+
+Resume: the training loader is a :class:`~datamodules.sampling.TrainLoader`,
+whose checkpointed state is the next unseen batch, so ``--ckpt_path last``
+continues a run killed mid-epoch exactly.
+
+Undecodable training samples (``on_decode_error``): by default the first one
+stops the run with a :class:`~datamodules.datasets.base.SampleDecodeError`
+naming dataset, sample and file. With ``"skip"`` the sample is dropped from its
+batch (the batch is one sample smaller; a batch that loses every sample skips
+its optimizer step on every rank), a warning names it, and the task logs the
+running count as ``train/skipped_samples``. Evaluation sets always raise: a
+benchmark number must not silently leave a sample out.
 """
 
 from __future__ import annotations
 
 import logging
 import random
-from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, ClassVar, Literal
 
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, default_collate
 
-from datamodules.datasets.base import GeometryDataset, Task
+from datamodules.datasets.base import GeometryDataset, SampleDecodeError, Task
 from datamodules.mixing import Mixture, MixtureEntry
-from datamodules.sampling import EvalShardSampler, TrainSampler
+from datamodules.sampling import EvalShardSampler, TrainLoader, TrainSampler
+
+DecodePolicy = Literal["raise", "skip"]
 
 logger = logging.getLogger(__name__)
 
@@ -59,6 +75,40 @@ def collate_samples(samples: list[dict[str, Any]]) -> dict[str, Any]:
     return batch
 
 
+class SkipUndecodable(Dataset):
+    """A training dataset whose undecodable samples become ``{"skipped": record}`` markers.
+
+    The record holds ``dataset``, ``id`` (the sample id, else ``"index N"``), ``file``
+    (``None`` when the error names none), ``error`` (the message) and ``key`` (the draw
+    key); :func:`collate_skipping` takes the markers out of their batch.
+    """
+
+    def __init__(self, dataset: Dataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key: int) -> dict[str, Any]:
+        try:
+            return self.dataset[key]
+        except SampleDecodeError as error:
+            sample = error.sample_id if error.sample_id is not None else f"index {error.index}"
+            record = {"dataset": error.dataset, "id": sample, "file": error.path,
+                      "error": str(error), "key": int(key)}  # fmt: skip
+            return {"skipped": record}
+
+
+def collate_skipping(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """:func:`collate_samples` of the decoded samples, plus ``"skipped"``: the records of
+    the others (see :class:`SkipUndecodable`). A batch with no decoded sample is
+    ``{"meta": [], "skipped": [...]}``."""
+    decoded = [s for s in samples if "skipped" not in s]
+    batch = collate_samples(decoded) if decoded else {"meta": []}
+    batch["skipped"] = [s["skipped"] for s in samples if "skipped" in s]
+    return batch
+
+
 def seed_worker(worker_id: int) -> None:
     """Seed numpy's and Python's global generators from the worker's torch seed.
 
@@ -83,6 +133,9 @@ class GeometryDataModule(L.LightningDataModule):
         seed: seed of the training order; augmentation draws are seeded per
             sample by each dataset's own ``seed``.
         pin_memory: pin host memory (useful on GPUs).
+        on_decode_error: a training sample whose files cannot be decoded stops the run
+            (``"raise"``, the error names the file) or is dropped from its batch,
+            warned about and counted in ``train/skipped_samples`` (``"skip"``).
     """
 
     task: ClassVar[Task]
@@ -99,8 +152,14 @@ class GeometryDataModule(L.LightningDataModule):
         num_workers: int = 4,
         seed: int = 0,
         pin_memory: bool = False,
+        on_decode_error: DecodePolicy = "raise",
     ) -> None:
         super().__init__()
+        if on_decode_error not in ("raise", "skip"):
+            raise ValueError(
+                f"{type(self).__name__}: on_decode_error must be 'raise' or 'skip', "
+                f"got {on_decode_error!r}"
+            )
         for option, value in (("batch_size", batch_size), ("eval_batch_size", eval_batch_size)):
             if value < 1:
                 raise ValueError(f"{type(self).__name__}: {option} must be >= 1, got {value}")
@@ -127,6 +186,7 @@ class GeometryDataModule(L.LightningDataModule):
         self.num_workers = num_workers
         self.seed = seed
         self.pin_memory = pin_memory
+        self.on_decode_error = on_decode_error
         self.mixture = Mixture(self.train_entries) if self.train_entries else None
         self._train_sampler: TrainSampler | None = None
 
@@ -147,24 +207,37 @@ class GeometryDataModule(L.LightningDataModule):
 
     # ------------------------------------------------------------ dataloaders
 
-    def _loader(self, dataset: Dataset, **kwargs: Any) -> DataLoader:
-        return DataLoader(
+    def _loader(
+        self,
+        dataset: Dataset,
+        *,
+        loader: type[DataLoader] = DataLoader,
+        collate_fn: Callable[[list[dict[str, Any]]], dict[str, Any]] = collate_samples,
+        **kwargs: Any,
+    ) -> DataLoader:
+        return loader(
             dataset,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             worker_init_fn=seed_worker,
-            collate_fn=collate_samples,
+            collate_fn=collate_fn,
             persistent_workers=False,
             **kwargs,
         )
 
-    def train_dataloader(self) -> DataLoader:
+    def train_dataloader(self) -> TrainLoader:
         if self.mixture is None:
             raise ValueError(f"{type(self).__name__}: no training datasets configured (train=...)")
         self._train_sampler = TrainSampler(len(self.mixture), seed=self.seed)
         logger.info("training mixture: %s", self.mixture.summary())
+        skip = self.on_decode_error == "skip"
         return self._loader(
-            self.mixture, batch_size=self.batch_size, sampler=self._train_sampler, drop_last=True
+            SkipUndecodable(self.mixture) if skip else self.mixture,
+            loader=TrainLoader,
+            collate_fn=collate_skipping if skip else collate_samples,
+            batch_size=self.batch_size,
+            sampler=self._train_sampler,
+            drop_last=True,
         )
 
     def _eval_loaders(self, sets: Mapping[str, GeometryDataset], role: str) -> list[DataLoader]:

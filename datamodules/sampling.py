@@ -9,6 +9,9 @@ configs set ``use_distributed_sampler: false``:
   and yields *draw keys* ``epoch * len(dataset) + index``; datasets seed their
   augmentation from the key (``datamodules.datasets.base``), so every epoch
   sees fresh, reproducible augmentation whatever worker loads it.
+* :class:`TrainLoader` is the training DataLoader over a :class:`TrainSampler`.
+  It checkpoints the position of the next unseen batch, so a run killed
+  mid-epoch resumes (``--ckpt_path last``) exactly where it stopped.
 * :class:`EvalShardSampler` gives rank ``r`` of ``w`` the indices
   ``r, r + w, r + 2w, ...``: disjoint shards that cover the set once, without
   padding. Metric states are sums, so their all-reduce is exact.
@@ -20,12 +23,17 @@ given explicitly.
 
 from __future__ import annotations
 
+import logging
+import random
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+import torch
 import torch.distributed as dist
-from torch.utils.data import Sampler
+from torch.utils.data import DataLoader, Sampler
+
+logger = logging.getLogger(__name__)
 
 
 def _rank_and_world(rank: int | None, world_size: int | None) -> tuple[int, int]:
@@ -55,7 +63,9 @@ class TrainSampler(Sampler[int]):
     ``state_dict()`` records the epoch and how many keys of it were handed to
     the DataLoader, and ``load_state_dict`` continues from there. A DataLoader
     with workers prefetches, so that position runs ahead of the last trained
-    batch by up to ``num_workers * prefetch_factor`` batches.
+    batch by up to ``num_workers * prefetch_factor`` batches; :class:`TrainLoader`
+    therefore checkpoints the batches it yielded instead and sets the position
+    with :meth:`resume`.
     """
 
     def __init__(
@@ -119,8 +129,179 @@ class TrainSampler(Sampler[int]):
                 f"TrainSampler: checkpoint was written with seed {state['seed']}, "
                 f"this run uses seed {self.seed}"
             )
-        self.epoch = int(state["epoch"])
-        self._consumed = int(state["consumed"])
+        self.resume(int(state["epoch"]), int(state["consumed"]))
+
+    def resume(self, epoch: int, position: int) -> None:
+        """Make the next iteration yield the keys of ``epoch`` from ``position`` on."""
+        if not 0 <= position <= len(self):
+            raise ValueError(
+                f"TrainSampler: position {position} is outside an epoch of {len(self)} draws"
+            )
+        self.epoch = epoch
+        self._consumed = position
+
+
+def rng_state() -> dict[str, Any]:
+    """This process's global generators (torch CPU, current CUDA device, numpy, python),
+    as tensors and plain values so that a ``weights_only`` checkpoint load accepts them."""
+    numpy_state = np.random.get_state(legacy=False)
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "key": torch.from_numpy(numpy_state["state"]["key"].astype(np.int64)),
+            "pos": int(numpy_state["state"]["pos"]),
+            "has_gauss": int(numpy_state["has_gauss"]),
+            "gauss": float(numpy_state["gauss"]),
+        },
+        "python": list(random.getstate()[1]),
+    }
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state()
+    return state
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restore what :func:`rng_state` returned (the CUDA state only where CUDA is in use)."""
+    torch.set_rng_state(state["torch"])
+    numpy_state = state["numpy"]
+    np.random.set_state(
+        {
+            "bit_generator": "MT19937",
+            "state": {
+                "key": numpy_state["key"].numpy().astype(np.uint32),
+                "pos": numpy_state["pos"],
+            },
+            "has_gauss": numpy_state["has_gauss"],
+            "gauss": numpy_state["gauss"],
+        }
+    )
+    random.setstate((3, tuple(state["python"]), None))
+    if "cuda" in state and torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.set_rng_state(state["cuda"])
+
+
+class TrainLoader(DataLoader):
+    """The training DataLoader: its checkpointed state is the next unseen batch.
+
+    Lightning saves ``state_dict()`` of a stateful training loader in every
+    checkpoint and, on resume (``--ckpt_path``), calls ``load_state_dict`` before
+    it iterates again; it does not skip batches itself. This loader counts the
+    batches it has *yielded* to the training loop (its sampler's own position
+    runs ahead by the batches that workers prefetch), so a resumed run starts
+    with exactly the first batch the interrupted run had not trained on, for
+    any ``num_workers``. The draws before it are never decoded: the sampler
+    starts at ``batches * batch_size``, and since every draw is keyed by its
+    sample (datasets seed the augmentation from the draw key), the batches
+    after it are those of the uninterrupted run.
+
+    The state also holds, to continue exactly:
+
+    * the global generators of this process (:func:`rng_state`, taken when the
+      checkpoint is written and restored just before the first batch after a
+      resume), which stochastic layers such as drop path draw from. Under DDP
+      the checkpoint holds rank 0's, which every rank restores: exact where the
+      ranks' generators agree (the same ``seed_everything`` seed on every rank);
+    * the running count of training samples skipped because they could not be
+      decoded (``on_decode_error="skip"`` in the DataModule). A batch that
+      carries a ``"skipped"`` list (the DataModule's collate puts one in every
+      training batch under that policy) gets a warning per skipped sample
+      (sample id, file, error), ``batch["skipped_total"]``, the count so far
+      summed over DDP ranks, and ``batch["skip_step"]``, true when the batch of
+      any rank lost all its samples (every rank then skips that step).
+
+    Construct it like a ``DataLoader`` with a :class:`TrainSampler` as ``sampler``
+    and a ``batch_size``. A checkpoint of another seed, batch size or epoch
+    length (dataset size, world size) is refused: its position would point at
+    other samples.
+    """
+
+    _resume: dict[str, Any] | None = None
+    _epoch: int | None = None
+    _batches = 0
+    _skipped_total = 0
+    _group: Any = None
+
+    def _train_sampler(self) -> TrainSampler:
+        if not isinstance(self.sampler, TrainSampler) or self.batch_size is None:
+            raise TypeError(
+                f"TrainLoader needs a TrainSampler and a batch_size, got "
+                f"{type(self.sampler).__name__} and batch_size={self.batch_size} (a Trainer "
+                "with use_distributed_sampler=true replaces the sampler; GeoViT needs false)"
+            )
+        return self.sampler
+
+    def __iter__(self) -> Iterator[Any]:
+        # A generator: the position is read at the first batch, after Lightning's set_epoch.
+        return self._iterate()
+
+    def _iterate(self) -> Iterator[Any]:
+        sampler = self._train_sampler()
+        resume, self._resume = self._resume, None
+        if resume is not None and resume["epoch"] == sampler.epoch:
+            done = resume["batches"]
+        else:  # a fresh epoch, or the checkpointed epoch had ended
+            done = 0
+        sampler.resume(sampler.epoch, done * self.batch_size)
+        self._epoch, self._batches = sampler.epoch, done
+        # Creating the iterator draws the workers' base seed from the global torch generator.
+        # The uninterrupted run did so before a mid-epoch checkpoint, and after one taken at
+        # the end of an epoch: restore the generators on the same side of that draw.
+        rng = None if resume is None else resume["rng"]
+        if rng is not None and done == 0:
+            set_rng_state(rng)
+        batches = super().__iter__()
+        if rng is not None and done > 0:
+            set_rng_state(rng)
+        for batch in batches:
+            self._batches += 1
+            if isinstance(batch, dict) and "skipped" in batch:
+                self._count_skipped(batch)
+            yield batch
+
+    def _count_skipped(self, batch: dict[str, Any]) -> None:
+        # [skipped in this batch, 1 if the batch is empty], summed over DDP ranks so that every
+        # rank logs the same total and skips an optimizer step together with the others
+        counts = torch.tensor([len(batch["skipped"]), int("image1" not in batch)])
+        _, world = _rank_and_world(None, None)
+        if world > 1:
+            if self._group is None:  # once, on every rank at its first batch (lockstep)
+                self._group = dist.new_group(backend="gloo")  # CPU tensors, even under NCCL
+            dist.all_reduce(counts, group=self._group)
+        self._skipped_total += int(counts[0])
+        for skipped in batch["skipped"]:  # the error names dataset, sample and file
+            logger.warning("skipped a training sample (%d skipped so far): %s",
+                           self._skipped_total, skipped["error"])  # fmt: skip
+        batch["skipped_total"] = self._skipped_total
+        batch["skip_step"] = bool(counts[1])
+
+    def state_dict(self) -> dict[str, Any]:
+        """``epoch`` and ``batches`` yielded of it, the checks' values, RNG states, skip count."""
+        sampler = self._train_sampler()
+        return {
+            "epoch": sampler.epoch if self._epoch is None else self._epoch,
+            "batches": self._batches,
+            "batch_size": self.batch_size,
+            "draws_per_epoch": len(sampler),
+            "seed": sampler.seed,
+            "skipped_total": self._skipped_total,
+            "rng": rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        sampler = self._train_sampler()
+        ours = {"seed": sampler.seed, "batch_size": self.batch_size,
+                "draws_per_epoch": len(sampler)}  # fmt: skip
+        for key, value in ours.items():
+            if state[key] != value:
+                raise ValueError(
+                    f"TrainLoader: the checkpoint's training loader has {key}={state[key]}, this "
+                    f"run has {key}={value}; its position would point at other samples. Resume "
+                    "with the same data settings, or start a new run from its weights "
+                    "(model.init_from)"
+                )
+        self._resume = dict(state)
+        self._epoch, self._batches = int(state["epoch"]), int(state["batches"])
+        self._skipped_total = int(state["skipped_total"])
 
 
 class EvalShardSampler(Sampler[int]):
@@ -128,6 +309,10 @@ class EvalShardSampler(Sampler[int]):
 
     The union over ranks is every index exactly once; shards differ in size by
     at most one when ``length`` is not a multiple of the world size.
+
+    A set smaller than the world is refused: a rank with an empty shard would
+    skip the evaluation loop (Lightning runs no epoch hooks for it) while the
+    others wait for it in the metric sync, and the job would hang.
     """
 
     def __init__(self, length: int, *, rank: int | None = None, world_size: int | None = None):
@@ -137,10 +322,19 @@ class EvalShardSampler(Sampler[int]):
         self.rank = rank
         self.world_size = world_size
 
-    def __iter__(self) -> Iterator[int]:
+    def _shard(self) -> range:
         rank, world = _rank_and_world(self.rank, self.world_size)
-        return iter(range(rank, self.length, world))
+        if self.length < world:
+            raise ValueError(
+                f"EvalShardSampler: an evaluation set of {self.length} sample(s) cannot be "
+                f"split over {world} processes without leaving a process with nothing to "
+                f"evaluate; run it on at most {self.length} process(es) "
+                "(trainer.devices x trainer.num_nodes)"
+            )
+        return range(rank, self.length, world)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._shard())
 
     def __len__(self) -> int:
-        rank, world = _rank_and_world(self.rank, self.world_size)
-        return len(range(rank, self.length, world))
+        return len(self._shard())

@@ -3,7 +3,9 @@
 Each tool is a function ``f(argv: list[str] | None) -> int`` with its own
 argparse parser, imported only when it is called so that ``geovit --help``
 stays fast. ``fit``, ``validate``, ``test`` and ``predict`` go to GeoViT's
-LightningCLI (:mod:`geovit.lightning_cli`).
+LightningCLI (:mod:`geovit.lightning_cli`); a bad config value, a training crop
+that the data cannot give or an unusable ``--ckpt_path`` ends them with
+``geovit COMMAND: error: ...`` on stderr and exit code 2 (no traceback).
 """
 
 from __future__ import annotations
@@ -73,9 +75,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name in LIGHTNING:
-        from geovit.lightning_cli import run
+        from geovit.lightning_cli import ConfigError, run
+        from geovit.tasks.init_from import CheckpointError
 
-        return run(argv)
+        try:
+            return run(argv)
+        except (ConfigError, CheckpointError) as err:
+            sys.stderr.write(f"geovit {name}: error: {err}\n")
+            return 2
     if name not in TOOLS:
         known = ", ".join([*LIGHTNING, *TOOLS])
         sys.stderr.write(f"geovit: unknown command {name!r}; choose from {known}\n")

@@ -185,7 +185,7 @@ def test_two_short_geovit_fit_runs(
     from geovit.lightning_cli import run
 
     monkeypatch.chdir(tmp_path)
-    demo = Path(__file__).resolve().parents[1] / "configs" / "demo" / "flow_synthetic.yaml"
+    demo = Path(__file__).resolve().parents[1] / "configs" / "demo" / "flow_synthetic_warping.yaml"
     overrides = {
         "trainer.max_steps": 2,
         "trainer.val_check_interval": 1,

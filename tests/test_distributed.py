@@ -14,7 +14,7 @@ import torch
 from geovit.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-DEMO = str(REPO / "configs" / "demo" / "flow_synthetic.yaml")
+DEMO = str(REPO / "configs" / "demo" / "flow_synthetic_warping.yaml")
 
 
 def _free_port() -> int:

@@ -340,7 +340,7 @@ def test_geovit_predict_cli_on_a_video(tmp_path: Path, monkeypatch: pytest.Monke
         "checkpoint: {dirpath: ckpt, monitor: null, every_n_train_steps: 1}\n"
         "data:\n  init_args: {train_length: 2, batch_size: 2}\n"
     )
-    demo = str(REPO / "configs" / "demo" / "flow_synthetic.yaml")
+    demo = str(REPO / "configs" / "demo" / "flow_synthetic_warping.yaml")
     assert main(["fit", "--config", demo, "--config", str(override)]) == 0
     video = write_video(tmp_path / "clip.avi", 3)
     argv = ["predict", "--config", demo, "--config", str(override),

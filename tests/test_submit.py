@@ -317,7 +317,7 @@ def test_checkpoint_of_a_real_geovit_fit_run(
     from geovit.lightning_cli import run
 
     monkeypatch.chdir(tmp_path)
-    demo = Path(__file__).resolve().parents[1] / "configs" / "demo" / "flow_synthetic.yaml"
+    demo = Path(__file__).resolve().parents[1] / "configs" / "demo" / "flow_synthetic_warping.yaml"
     overrides = {
         "trainer.max_steps": 2,
         "trainer.val_check_interval": 2,
@@ -328,7 +328,7 @@ def test_checkpoint_of_a_real_geovit_fit_run(
         "data.init_args.batch_size": 2,
     }
     run(["fit", "--config", str(demo), *(f"--{k}={v}" for k, v in overrides.items())])
-    (ckpt,) = tmp_path.glob("outputs/demo/flow_synthetic/version_*/checkpoints/last.ckpt")
+    (ckpt,) = tmp_path.glob("outputs/demo/flow_synthetic_warping/version_*/checkpoints/last.ckpt")
     root = fake_tree("sintel", tmp_path / "data")
     assert submit(ckpt, root, tmp_path / "out", "sintel", "--allow-partial") == 0
     assert len(files_under(tmp_path / "out")) == 6

@@ -41,6 +41,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from geovit.io import FormatError
+
 Task = Literal["flow", "stereo", "depth"]
 RawSample = dict[str, Any]
 Transform = Callable[[RawSample, np.random.Generator], RawSample]
@@ -51,6 +53,33 @@ TARGET_KEY: dict[str, str] = {"flow": "flow", "stereo": "disparity", "depth": "d
 
 class DatasetError(ValueError):
     """A dataset tree is missing, incomplete or empty; the message names dataset, root and path."""
+
+
+class SampleDecodeError(DatasetError):
+    """One sample's files could not be read, e.g. a truncated ``.flo`` met mid-epoch.
+
+    The message names the dataset, the sample (index, and id where the dataset
+    knows it without decoding) and the file, then the reader's own error.
+
+    Attributes:
+        dataset: the dataset's ``name``.
+        index: the sample index within the dataset.
+        sample_id: the sample's stable id, or ``None`` where the dataset cannot name it.
+        path: the file that failed (``str``), or ``None`` where the error names none.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        dataset: str = "",
+        index: int = -1,
+        sample_id: str | None = None,
+        path: str | None = None,
+    ) -> None:
+        # one positional argument: a DataLoader worker re-raises the error as type(error)(text)
+        super().__init__(message)
+        self.dataset, self.index, self.sample_id, self.path = dataset, index, sample_id, path
 
 
 def resolve_root(dataset: str, root: str | Path) -> Path:
@@ -143,6 +172,37 @@ class GeometryDataset(Dataset):
         """Decode sample ``index`` (0 <= index < len) as a raw numpy sample."""
         raise NotImplementedError
 
+    def sample_id(self, index: int) -> str | None:
+        """The stable id of sample ``index`` without decoding it, for error messages.
+
+        ``None`` (the default) where the dataset computes ids only in :meth:`read`;
+        errors then name the sample by its index and the file that failed.
+        """
+        return None
+
+    def read_checked(self, index: int) -> RawSample:
+        """:meth:`read`, with a failure to decode raised as :class:`SampleDecodeError`.
+
+        Decoding failures are the errors readers raise for bad or unreadable files:
+        ``ValueError`` (:class:`~geovit.io.FormatError`, :class:`DatasetError`) and
+        ``OSError``. The message names the dataset, sample and file.
+        """
+        try:
+            return self.read(index)
+        except SampleDecodeError:
+            raise
+        except (ValueError, OSError) as error:
+            path = getattr(error, "path", None) or getattr(error, "filename", None)
+            path = None if path is None else os.fspath(path)
+            sample_id = self.sample_id(index)
+            label = f"index {index}" if sample_id is None else f"{sample_id!r} (index {index})"
+            where = f"file {path}" if path is not None else "its files"
+            reason = error.reason if isinstance(error, FormatError) else str(error)
+            raise SampleDecodeError(
+                f"{self.name}: cannot decode sample {label}, {where}: {reason}",
+                dataset=self.name, index=index, sample_id=sample_id, path=path,
+            ) from error  # fmt: skip
+
     def generator(self, key: int, stream: tuple[int, ...] = ()) -> np.random.Generator:
         """The augmentation generator of draw ``key`` (deterministic in seed, stream and key)."""
         return np.random.default_rng([self.seed, *stream, key])
@@ -150,13 +210,16 @@ class GeometryDataset(Dataset):
     def get(self, key: int, *, stream: tuple[int, ...] = ()) -> dict[str, Any]:
         """Sample ``key % len`` augmented with the draw of ``(seed, stream, key)``.
 
+        A sample whose files fail to decode raises :class:`SampleDecodeError`
+        (see :meth:`read_checked`); errors of the augmentation pass unchanged.
+
         ``stream`` separates datasets that share a seed inside one mixture (the
         mixture passes its entry number), so that, e.g., Sintel clean and final
         are not cropped identically.
         """
         if key < 0:
             raise IndexError(f"{self.name}: negative sample key {key}")
-        sample = self.read(key % len(self))
+        sample = self.read_checked(key % len(self))
         if self.transform is not None:
             sample = self.transform(sample, self.generator(key, stream))
         return to_tensors(sample, self.task)

@@ -1,4 +1,10 @@
-"""Helpers shared by the dataset families: option checks, listings, dense targets, passes."""
+"""Helpers shared by the dataset families: option checks, listings, dense targets, passes.
+
+Non-finite ground truth (NaN/inf as stored in a ``.flo``/``.pfm``/``.npy``) is never refused:
+benchmarks use it to mark unknown values (ETH3D inf, Middlebury > 1e9), so every dataset marks
+those pixels invalid (``valid`` False, value 0), the loss and the metrics drop non-finite
+targets even where a mask claims them valid, and ``geovit data check`` counts invalid pixels.
+"""
 
 from __future__ import annotations
 

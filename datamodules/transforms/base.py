@@ -9,6 +9,7 @@ fields they all have (``crop_size``, ``min_scale``, ``max_scale``, ``spatial_pro
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,6 +20,7 @@ from datamodules.transforms.spatial import (
     check_crop_size,
     check_probability,
     check_scale_range,
+    crop_reachable,
     draw_scale,
     sample_id,
 )
@@ -57,6 +59,40 @@ class PairAugmentor:
         max_stretch = self._stretch()[1]
         if max_stretch < 0:
             raise ValueError(f"max_stretch must be >= 0, got {max_stretch}")
+
+    def check_sizes(self, dataset: str, sizes: Mapping[str, Size]) -> None:
+        """Refuse, before training, a crop that some of ``sizes`` cannot give (unless ``pad``).
+
+        The same rule as the per-sample refusal of :func:`~.spatial.draw_scale`, applied at
+        setup to a few probed samples so that a crop larger than a dataset's images stops the
+        run before its first step instead of when the first such sample is drawn.
+
+        Args:
+            dataset: the dataset's name, for the message.
+            sizes: sample id -> ``(height, width)`` of its images.
+
+        Raises:
+            ValueError: naming the dataset, the crop, the first sample too small, the largest
+                probed height and width and the largest scale.
+        """
+        if self.pad or not sizes:
+            return
+        small = [sid for sid, size in sizes.items()
+                 if not crop_reachable(size, self.crop_size, self.max_scale)]  # fmt: skip
+        if not small:
+            return
+        crop_h, crop_w = self.crop_size
+        height, width = sizes[small[0]]
+        top_h = max(size[0] for size in sizes.values())
+        top_w = max(size[1] for size in sizes.values())
+        largest = 2.0**self.max_scale
+        raise ValueError(
+            f"{dataset}: crop_size {crop_h}x{crop_w} is larger than its images: sample "
+            f"{small[0]!r} is {height}x{width} px, {height * largest:.1f}x{width * largest:.1f} "
+            f"at the largest scale 2^{self.max_scale}; the {len(sizes)} probed images are at "
+            f"most {top_h}x{top_w} px ({len(small)} too small); use a smaller crop_size, a "
+            "larger max_scale or pad: true"
+        )
 
     def _stretch(self) -> tuple[float, float]:
         """``(stretch_prob, max_stretch)``; an augmentor without stretch fields overrides it."""

@@ -77,6 +77,15 @@ def check_field(sample: dict[str, Any], key: str, size: Size, channels: int | No
     return array
 
 
+def crop_reachable(size: Size, crop_size: Size, max_scale: float) -> bool:
+    """Whether a ``size`` image scaled by ``2^max_scale`` holds a ``crop_size`` crop.
+
+    Where it does not, an augmentor without ``pad`` refuses the sample (:func:`draw_scale`).
+    """
+    largest = 2.0**max_scale
+    return size[0] * largest >= crop_size[0] and size[1] * largest >= crop_size[1]
+
+
 def draw_scale(
     rng: np.random.Generator,
     *,
@@ -104,7 +113,7 @@ def draw_scale(
     height, width = size
     crop_h, crop_w = crop_size
     largest = 2.0**max_scale
-    if not pad and (height * largest < crop_h or width * largest < crop_w):
+    if not pad and not crop_reachable(size, crop_size, max_scale):
         raise ValueError(
             f"crop {crop_h}x{crop_w} is larger than sample {sid!r} of size {height}x{width} "
             f"even at the largest scale 2^{max_scale} ({height * largest:.1f}x"

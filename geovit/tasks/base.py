@@ -5,6 +5,17 @@ reports and how to draw its predictions; this base class does the rest:
 sequence loss, AdamW + one-cycle schedule, exact per-set evaluation metrics
 (``val/<set>/<metric>``), optional tiled inference, visualisations,
 prediction output and ``init_from`` (weights of an earlier stage).
+
+Exactly-once evaluation under DDP: every process updates its own copy of each
+set's metric on its :class:`~datamodules.sampling.EvalShardSampler` shard
+(shards may differ by one sample, and so by one batch); ``compute()`` at the end
+of the epoch all-reduces the metric's sum states once, so every process logs the
+same whole-set values, including ``<stage>/<set>/samples``, the number of
+images counted. After a complete pass (no ``limit_*_batches``, not the sanity
+check) that count must equal the set size, or the epoch ends with an error.
+No collective of GeoViT's runs inside an evaluation step (rank 0 draws the
+pictures alone), so shards that differ by a batch cannot deadlock; DDP's own
+buffer broadcast runs once, at the first forward, which every shard reaches.
 """
 
 from __future__ import annotations
@@ -12,14 +23,18 @@ from __future__ import annotations
 import copy
 import logging
 import os
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import lightning as L
 import numpy as np
 import torch
+from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities.warnings import PossibleUserWarning
 from torch import Tensor
+from torch.utils.data import DistributedSampler
 from torchmetrics import Metric
 
 from geovit.backbones import load_pretrained
@@ -39,6 +54,15 @@ from geovit.viz import scalar_to_rgb, write_rgb
 logger = logging.getLogger(__name__)
 
 Stage = Literal["val", "test"]
+
+# The per-set values are logged from metrics that torchmetrics has already summed over all
+# processes (once, in compute()). Lightning's advice to log them with sync_dist=True would
+# reduce them a second time, so the advice is silenced for exactly these keys.
+warnings.filterwarnings(
+    "ignore",
+    message=r"It is recommended to use `self\.log\('(val|test)/",
+    category=PossibleUserWarning,
+)
 
 
 class GeometryTask(L.LightningModule):
@@ -167,6 +191,11 @@ class GeometryTask(L.LightningModule):
         return self.model(batch["image1"], batch["image2"], cameras=self.cameras(batch), **kwargs)
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor | None:
+        if "skipped_total" in batch:  # on_decode_error="skip" (datamodules.sampling.TrainLoader)
+            self.log("train/skipped_samples", float(batch["skipped_total"]),
+                     batch_size=max(len(batch["meta"]), 1))  # fmt: skip
+            if batch["skip_step"]:  # a rank's batch lost every sample: all ranks skip the update
+                return self._no_update()
         predictions = self(batch)
         target, valid = batch[self.target_key], batch["valid"]
         loss = sequence_loss(
@@ -178,13 +207,23 @@ class GeometryTask(L.LightningModule):
                               ids=[m["id"] for m in batch.get("meta", [])])  # fmt: skip
         self.log("train/nonfinite_steps", float(self.nonfinite.total), batch_size=size)
         if bad:
-            return None  # Lightning skips backward and the optimizer step
+            return self._no_update()
         self.log("train/loss", loss, prog_bar=True, batch_size=size)
         with torch.no_grad():
             error = (predictions[-1] - target).norm(dim=1)  # [B, H, W]
             epe = (error * valid).sum() / valid.sum().clamp_min(1)
         self.log(f"train/{self.train_error}", epe, batch_size=size)
         return loss
+
+    def _no_update(self) -> Tensor | None:
+        """What ``training_step`` returns for a step that must not change the weights (taken
+        by every rank together). One process: None, so Lightning skips backward and the step.
+        Lightning refuses None under DDP, so there: a zero connected to no weight, which
+        leaves every gradient None and AdamW changes nothing (a 16-mixed GradScaler would
+        refuse it; the configs use bf16-mixed or 32-true)."""
+        if getattr(self._strategy(), "world_size", 1) == 1:
+            return None
+        return torch.zeros((), device=self.device, requires_grad=True)
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """A non-finite gradient (with a finite loss) skips the update the same way."""
@@ -243,15 +282,26 @@ class GeometryTask(L.LightningModule):
             lambda a, b: self.model(a, b, **options)[-1], batch["image1"], batch["image2"]
         )
 
-    def _set_names(self, loaders: Any) -> list[str]:
-        loaders = loaders if isinstance(loaders, list | tuple) else [loaders]
-        return [getattr(loader.dataset, "name", f"set{i}") for i, loader in enumerate(loaders)]
-
-    def _start(self, loaders: Any) -> None:
-        self._metrics = {
-            name: copy.deepcopy(self.metric_template).to(self.device)
-            for name in self._set_names(loaders)
-        }
+    def _start(self, loaders: Any, stage: Stage) -> None:
+        """Fresh metrics for every set of this epoch; refuses a padding distributed sampler."""
+        loaders = list(loaders) if isinstance(loaders, list | tuple) else [loaders]
+        self._metrics = {}
+        self._set_sizes: dict[str, int | None] = {}
+        for i, loader in enumerate(loaders):
+            name = getattr(loader.dataset, "name", f"set{i}")
+            sampler = getattr(loader, "sampler", None)
+            if self.trainer.world_size > 1 and isinstance(sampler, DistributedSampler):
+                raise ValueError(
+                    f"{stage} set {name!r}: its loader was given a {type(sampler).__name__}, "
+                    "which pads or re-splits the shards so that samples are counted twice or "
+                    "left out; set trainer.use_distributed_sampler: false (GeoViT's default) "
+                    "so that each process evaluates its own EvalShardSampler shard"
+                )
+            self._metrics[name] = copy.deepcopy(self.metric_template).to(self.device)
+            try:
+                self._set_sizes[name] = len(loader.dataset)
+            except TypeError:  # an iterable dataset: its size is unknown
+                self._set_sizes[name] = None
         self._drawn: set[str] = set()
 
     def _step(self, batch: dict[str, Any], stage: Stage) -> None:
@@ -269,14 +319,31 @@ class GeometryTask(L.LightningModule):
 
     def _end(self, stage: Stage) -> None:
         for name, metric in self._metrics.items():
-            values = {
-                f"{stage}/{name}/{key}": value.float() for key, value in metric.compute().items()
-            }
+            # compute() all-reduces the sum states over the processes: the one sync per set
+            result = metric.compute()
+            self._check_exactly_once(stage, name, result.get("samples"))
+            values = {f"{stage}/{name}/{key}": value.float() for key, value in result.items()}
             self.log_dict(values, sync_dist=False, add_dataloader_idx=False)
             metric.reset()
 
+    def _check_exactly_once(self, stage: Stage, name: str, counted: Tensor | None) -> None:
+        """After a complete pass, the samples counted over all processes must be the set size.
+
+        ``counted`` is the metric's synced ``samples`` (``None`` for a metric without one)."""
+        trainer = self.trainer
+        limit = trainer.limit_test_batches if stage == "test" else trainer.limit_val_batches
+        complete = isinstance(limit, float) and limit == 1.0 and not trainer.sanity_checking
+        size = self._set_sizes.get(name)
+        if complete and size is not None and counted is not None and int(counted) != size:
+            raise RuntimeError(
+                f"{stage} set {name!r} has {size} samples but its metric counted {int(counted)} "
+                f"over {trainer.world_size} process(es): every sample must be evaluated exactly "
+                "once. Give each evaluation loader an EvalShardSampler and keep "
+                "trainer.use_distributed_sampler false"
+            )
+
     def on_validation_epoch_start(self) -> None:
-        self._start(self.trainer.val_dataloaders)
+        self._start(self.trainer.val_dataloaders, "val")
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int, dataloader_idx: int = 0):
         self._step(batch, "val")
@@ -285,7 +352,7 @@ class GeometryTask(L.LightningModule):
         self._end("val")
 
     def on_test_epoch_start(self) -> None:
-        self._start(self.trainer.test_dataloaders)
+        self._start(self.trainer.test_dataloaders, "test")
 
     def test_step(self, batch: dict[str, Any], batch_idx: int, dataloader_idx: int = 0) -> None:
         self._step(batch, "test")
@@ -315,12 +382,28 @@ class GeometryTask(L.LightningModule):
             )
             rows.append(np.concatenate([image.clip(0, 255).astype(np.uint8), *parts], axis=1))
         picture = np.concatenate(rows, axis=0)
-        folder = Path(self.trainer.log_dir or self.trainer.default_root_dir) / "visualisations"
-        path = folder / f"{stage}_{name}_step{self.global_step:07d}.png"
+        path = (
+            self._run_folder() / "visualisations" / f"{stage}_{name}_step{self.global_step:07d}.png"
+        )
         write_rgb(path, picture)
         log_image = getattr(self.logger, "log_image", None)
         if callable(log_image):  # e.g. WandbLogger
             log_image(key=f"{stage}/{name}/visualisation", images=[picture], step=self.global_step)
+
+    def _run_folder(self) -> Path:
+        """The folder ``trainer.log_dir`` names, without its broadcast.
+
+        Only rank 0 draws, and ``trainer.log_dir`` is a collective: rank 0 would wait in it
+        for ranks that never call it (a 2-process ``geovit validate`` hung there).
+        """
+        trainer = self.trainer
+        if not trainer.loggers:
+            return Path(trainer.default_root_dir)
+        first = trainer.loggers[0]
+        folder = (
+            first.log_dir if isinstance(first, CSVLogger | TensorBoardLogger) else first.save_dir
+        )
+        return Path(folder or trainer.default_root_dir)
 
 
 def render_scalar(prediction: Tensor, target: Tensor | None, valid: Tensor | None) -> list:

@@ -14,7 +14,7 @@ from typing import Any
 import yaml
 
 from geovit.tasks.base import GeometryTask
-from geovit.tasks.init_from import load_weights
+from geovit.tasks.init_from import CheckpointError, load_weights
 
 logger = logging.getLogger(__name__)
 
@@ -85,15 +85,17 @@ def load_task(
 
     Args:
         ckpt: a Lightning ``.ckpt`` (``state_dict`` with the ``model.`` prefix) or a plain
-            model state dict; read with ``weights_only=True``, every key accounted for.
+            model state dict; read with ``weights_only=True`` after a CRC check (see
+            :func:`~geovit.tasks.init_from.load_checkpoint`), every key accounted for.
         configs: LightningCLI config files; only their ``model`` sections are read
             (``pretrained``/``init_from`` are switched off: the weights come from ``ckpt``).
         tile_size, tile_stride: tiled inference (px), overriding the config's; None keeps it.
         iters: refinement steps at inference (the task's ``eval_iters``); None keeps it.
 
     Raises:
-        RunError: a missing checkpoint, a config that does not build, or a checkpoint
-            whose keys or shapes do not fit the model.
+        RunError: a missing, unreadable or refused checkpoint, a config that does not build,
+            or a checkpoint whose keys or shapes do not fit the model (the message gives the
+            checkpoint's and the model's encoder sizes).
     """
     from jsonargparse import ArgumentParser
 
@@ -115,7 +117,7 @@ def load_task(
     except Exception as err:  # jsonargparse raises its own types; keep the config's names
         raise RunError(f"cannot build the model of --config {names}: {err}") from err
     try:
-        logger.info(load_weights(task.model, ckpt, ignore=[]))
-    except ValueError as err:
-        raise RunError(f"--ckpt {ckpt} does not fit the model of --config {names}: {err}") from err
+        logger.info(load_weights(task.model, ckpt, ignore=[], option="--ckpt"))
+    except CheckpointError as err:
+        raise RunError(f"{err} (model of --config {names})") from err
     return task.eval()
