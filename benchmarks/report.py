@@ -1,0 +1,523 @@
+"""Targets of issue 8 and the Markdown report of a ``benchmarks/run.py`` result.
+
+A target reads the measurements it needs and gives a value and met / not met; one whose
+measurements are missing, failed or unavailable is "not measured" with the reason.
+"""
+
+from __future__ import annotations
+
+import datetime
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flop_count import __doc__ as FLOP_DOC
+
+__all__ = ["TARGETS", "Target", "evaluate_targets", "markdown", "write_markdown"]
+
+Measurements = dict[str, dict[str, Any]]
+
+
+class Missing(Exception):
+    """A target's input measurement is absent; the message says which and why."""
+
+
+def need(measurements: Measurements, name: str) -> dict[str, Any]:
+    """The result of ``name``, or :class:`Missing` saying why there is none."""
+    result = measurements.get(name)
+    if result is None:
+        raise Missing(f"{name} not run")
+    if "unavailable" in result:
+        raise Missing(f"{name} not available: {result['unavailable']}")
+    if "error" in result:
+        raise Missing(f"{name} failed: {result['error']}")
+    return result
+
+
+@dataclass(frozen=True)
+class Target:
+    """``value(measurements) -> (number, text)``; met when ``check(number)``."""
+
+    id: str
+    what: str
+    goal: str
+    value: Callable[[Measurements], tuple[float, str]]
+    check: Callable[[float], bool]
+
+
+def _mfu(m: Measurements) -> tuple[float, str]:
+    ratio = (
+        need(m, "encoder_bf16")["forward_backward_flops_per_s"]
+        / need(m, "peak_bf16")["flops_per_s"]
+    )
+    return ratio, f"{ratio:.2f}"
+
+
+def _overhead(m: Measurements) -> tuple[float, str]:
+    share = need(m, "refinement")["overhead_fraction"]
+    return share, f"{100 * share:.1f}%"
+
+
+def _speedup(m: Measurements) -> tuple[float, str]:
+    ratio = need(m, "train_fp32")["step_s"] / need(m, "train_bf16")["step_s"]
+    return ratio, f"{ratio:.2f}x"
+
+
+def _loss(m: Measurements) -> tuple[float, str]:
+    """|bf16 - fp32| over the noise: the fp32 spread between two inits, at least 1%."""
+    loss = need(m, "train_loss")
+    noise = max(loss["seed_noise"], 0.01 * loss["fp32_final"])
+    ratio = loss["bf16_diff"] / noise
+    text = (
+        f"{ratio:.2f} (bf16 {loss['bf16_final']:.4f}, fp32 {loss['fp32_final']:.4f}, "
+        f"noise {noise:.4f})"
+    )
+    return ratio, text
+
+
+def _ckpt_memory(m: Measurements) -> tuple[float, str]:
+    ratio = need(m, "ckpt_on")["peak_rss_gib"] / need(m, "ckpt_off")["peak_rss_gib"]
+    return ratio, f"{100 * ratio:.0f}%"
+
+
+def _ckpt_time(m: Measurements) -> tuple[float, str]:
+    ratio = need(m, "ckpt_on")["step_s"] / need(m, "ckpt_off")["step_s"]
+    return ratio, f"{ratio:.2f}x"
+
+
+def _tiled(m: Measurements) -> tuple[float, str]:
+    small, large = need(m, "tiled_sintel"), need(m, "tiled_2x")
+    ratio = (large["seconds"] / small["seconds"]) / (large["area_px"] / small["area_px"])
+    return ratio, f"{ratio:.2f}"
+
+
+def _data(tree: str) -> Callable[[Measurements], tuple[float, str]]:
+    def value(m: Measurements) -> tuple[float, str]:
+        ours = need(m, f"data_{tree}_geovit")["samples_per_s"]
+        theirs = need(m, f"data_{tree}_ptlflow")["samples_per_s"]
+        return ours / theirs, f"{ours / theirs:.2f}x"
+
+    return value
+
+
+TARGETS: tuple[Target, ...] = (
+    Target(
+        "encoder_mfu",
+        "encoder fwd+bwd bf16 FLOP/s / measured bf16 matmul peak",
+        ">= 0.60",
+        _mfu,
+        lambda v: v >= 0.6,
+    ),
+    Target(
+        "refinement_overhead",
+        "decoder + warp + upsampling per iteration / full iteration",
+        "<= 5%",
+        _overhead,
+        lambda v: v <= 0.05,
+    ),
+    Target(
+        "bf16_speedup", "training step time fp32 / bf16", ">= 3.5x", _speedup, lambda v: v >= 3.5
+    ),
+    Target(
+        "bf16_loss",
+        "loss after a few steps, abs(bf16 - fp32) / noise",
+        "<= 1",
+        _loss,
+        lambda v: v <= 1.0,
+    ),
+    Target(
+        "ckpt_memory",
+        "peak memory with / without activation checkpointing",
+        "<= 40%",
+        _ckpt_memory,
+        lambda v: v <= 0.40,
+    ),
+    Target(
+        "ckpt_time",
+        "step time with / without activation checkpointing",
+        "<= 1.35x",
+        _ckpt_time,
+        lambda v: v <= 1.35,
+    ),
+    Target(
+        "tiled_linear",
+        "tiled eval: (time ratio) / (area ratio)",
+        "0.85 - 1.15",
+        _tiled,
+        lambda v: 0.85 <= v <= 1.15,
+    ),
+    Target(
+        "data_sintel",
+        "Sintel-like decode + augment samples/s, GeoViT / ptlflow",
+        ">= 2x",
+        _data("sintel"),
+        lambda v: v >= 2.0,
+    ),
+    Target(
+        "data_kitti",
+        "KITTI-like decode + augment samples/s, GeoViT / ptlflow",
+        ">= 2x",
+        _data("kitti"),
+        lambda v: v >= 2.0,
+    ),
+)
+
+
+def evaluate_targets(measurements: Measurements) -> list[dict[str, Any]]:
+    """One row per target: id, what, goal, measured (text), value, met, status."""
+    rows = []
+    for target in TARGETS:
+        row: dict[str, Any] = {"id": target.id, "what": target.what, "goal": target.goal}
+        try:
+            value, text = target.value(measurements)
+        except Missing as reason:
+            row.update(measured="-", value=None, met=None, status=f"not measured: {reason}")
+        else:
+            met = bool(target.check(value))
+            row.update(measured=text, value=value, met=met, status="met" if met else "not met")
+        rows.append(row)
+    return rows
+
+
+# --- Markdown -------------------------------------------------------------------------------
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    lines = [line(header), "|" + "---|" * len(header)]
+    lines += [line(row) for row in rows]
+    return lines + [""]
+
+
+def _cell(m: Measurements, name: str) -> dict[str, Any] | str:
+    """The result, or the text a table shows instead of its numbers."""
+    result = m.get(name)
+    if result is None:
+        return "not run"
+    if "unavailable" in result:
+        return f"not available: {result['unavailable']}"
+    if "error" in result:
+        return f"failed: {result['error']}"
+    return result
+
+
+def _g(value: float, unit: str = "") -> str:
+    return f"{value:.3g}{unit}"
+
+
+def _flops(value: float) -> str:
+    return f"{value / 1e9:.1f} GFLOP/s" if value < 1e12 else f"{value / 1e12:.2f} TFLOP/s"
+
+
+def _gib(result: dict[str, Any]) -> str:
+    return f"{result['peak_rss_gib']:.2f} GiB"
+
+
+def _row_or_reason(m: Measurements, name: str, width: int, fill) -> list[str]:
+    cell = _cell(m, name)
+    if isinstance(cell, str):
+        return [name, cell] + [""] * (width - 2)
+    return fill(cell)
+
+
+def _ceilings(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    n = cfg["matmul_n"]
+    rows = [
+        _row_or_reason(
+            m,
+            name,
+            3,
+            lambda r, name=name: [name, _g(r["seconds"], " s"), _flops(r["flops_per_s"])],
+        )
+        for name in ("peak_fp32", "peak_bf16")
+    ]
+    return [f"### 1. Machine ceilings ({n}x{n} matmul, best of the repeats)", ""] + _table(
+        ["measurement", "time", "FLOP/s"], rows
+    )
+
+
+def _encoder(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    peak = _cell(m, "peak_bf16")
+    peak_flops = peak["flops_per_s"] if isinstance(peak, dict) else None
+
+    def fill(r: dict[str, Any], name: str) -> list[str]:
+        def share(v: float) -> str:
+            return f"{v / peak_flops:.2f}" if peak_flops else "-"
+
+        return [
+            name,
+            _g(r["forward_s"], " s"),
+            _flops(r["forward_flops_per_s"]),
+            share(r["forward_flops_per_s"]),
+            _g(r["forward_backward_s"], " s"),
+            _flops(r["forward_backward_flops_per_s"]),
+            share(r["forward_backward_flops_per_s"]),
+            _gib(r),
+        ]
+
+    rows = [
+        _row_or_reason(m, n, 8, lambda r, n=n: fill(r, n)) for n in ("encoder_fp32", "encoder_bf16")
+    ]
+    count = _cell(m, "encoder_bf16")
+    lines = [f"### 2. Encoder: {cfg['encoder']} on one {_size(cfg['pair'])} pair", ""]
+    if isinstance(count, dict):
+        lines += [
+            f"Analytic matmul count: {count['forward_flops'] / 1e9:.4g} GFLOP forward, "
+            f"{count['forward_backward_flops'] / 1e9:.4g} GFLOP forward + backward.",
+            "",
+        ]
+    lines += _table(
+        ["run", "forward", "FLOP/s", "/ bf16 peak", "fwd+bwd", "FLOP/s", "/ bf16 peak", "peak RSS"],
+        rows,
+    )
+    lines += ["FLOP count (`benchmarks/flop_count.py`):", "", "```"]
+    lines += FLOP_DOC.strip().splitlines() + ["```", ""]
+    lines += [
+        "`tests/test_benchmarks.py` checks this count against `torch.utils.flop_counter` "
+        "(forward and backward, exact).",
+        "",
+    ]
+    return lines
+
+
+def _size(pair: list[int]) -> str:
+    return f"{pair[0]}x{pair[1]}"
+
+
+def _refinement(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    cell = _cell(m, "refinement")
+    lines = [
+        f"### 3. Refinement overhead ({cfg['encoder']}, {_size(cfg['pair'])}, bf16 "
+        "autocast inference)",
+        "",
+    ]
+    if isinstance(cell, str):
+        return lines + [cell, ""]
+    total = cell["iteration_s"]
+    parts = [
+        ("encoder (ViT forward on the warped pair)", cell["encoder_s"]),
+        (
+            "decoder (motion encoder, ConvGRU, flow + mask heads, convex upsampling)",
+            cell["decoder_s"],
+        ),
+        ("  of which convex upsampling", cell["upsample_s"]),
+        ("warp of image 2", cell["warp_s"]),
+        ("estimate bookkeeping (to_flow, downsample, update)", cell["geometry_s"]),
+        ("one full iteration (encoder + decoder + warp + bookkeeping)", total),
+    ]
+    rows = [[what, f"{1000 * s:.1f} ms", f"{100 * s / total:.2f}%"] for what, s in parts]
+    return lines + _table(["part", "time", "share of an iteration"], rows)
+
+
+def _training(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    lines = [
+        f"### 4. Training step, bf16 vs fp32 ({cfg['encoder']} + refinement head, "
+        f"T={cfg['iters']}, {_size(cfg['pair'])}, batch 1, AdamW, sequence loss, encoder "
+        "blocks checkpointed)",
+        "",
+    ]
+    rows = [
+        _row_or_reason(m, n, 3, lambda r, n=n: [n, _g(r["step_s"], " s"), _gib(r)])
+        for n in ("train_fp32", "train_bf16")
+    ]
+    lines += _table(["run", "step time", "peak RSS"], rows)
+    lines += [
+        "Checkpointing is on in both runs: without it, ViT-L at T=6 and 368x496 in fp32 keeps "
+        "every step's activations, about 137 MiB per block per step (measured with "
+        "`saved_tensors_hooks`), 19 GiB in all: more than a 24 GiB machine can spare.",
+        "",
+    ]
+    loss = _cell(m, "train_loss")
+    title = (
+        f"Loss after {cfg['loss_steps']} AdamW steps (lr 2e-4) on the same SyntheticFlow "
+        f"batches ({cfg['loss_batch']} x {_size(cfg['loss_pair'])}), smaller model "
+        f"{cfg['loss_encoder']} to keep the run short; mean of the last steps:"
+    )
+    lines += [title, ""]
+    if isinstance(loss, str):
+        return lines + [loss, ""]
+    rows = [
+        ["fp32, init seed 0", f"{loss['fp32_losses'][0]:.4f}", f"{loss['fp32_final']:.4f}"],
+        ["bf16, init seed 0", f"{loss['bf16_losses'][0]:.4f}", f"{loss['bf16_final']:.4f}"],
+        [
+            "fp32, init seed 1 (noise reference)",
+            f"{loss['fp32_seed1_losses'][0]:.4f}",
+            f"{loss['fp32_seed1_final']:.4f}",
+        ],
+    ]
+    lines += _table(["run", "first-step loss", "final loss"], rows)
+    lines += [
+        f"Difference abs(bf16 - fp32) = {loss['bf16_diff']:.4f}; noise = max(abs(fp32 seed 1 - "
+        f"fp32 seed 0), 1% of the fp32 loss) = "
+        f"{max(loss['seed_noise'], 0.01 * loss['fp32_final']):.4f}; the target is met when the "
+        "difference is at most the noise.",
+        "",
+    ]
+    return lines
+
+
+def _ckpt(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    lines = [
+        f"### 5. Activation checkpointing ({cfg['encoder']}, T={cfg['iters']}, "
+        f"{_size(cfg['ckpt_pair'])}, batch 1, bf16)",
+        "",
+    ]
+    rows = [
+        _row_or_reason(m, n, 3, lambda r, n=n: [n, _g(r["step_s"], " s"), _gib(r)])
+        for n in ("ckpt_off", "ckpt_on")
+    ]
+    lines += _table(["run", "step time", "peak RSS (ru_maxrss of its process)"], rows)
+    return lines
+
+
+def _tiled(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    lines = [
+        f"### 6. Tiled evaluation ({cfg['encoder']}, tile {_size(cfg['tile'])}, stride "
+        f"{cfg['tile_stride']}, Gaussian blend, eval iters {cfg['eval_iters']}, bf16)",
+        "",
+    ]
+
+    def fill(r: dict[str, Any], name: str) -> list[str]:
+        return [
+            name,
+            f"{r['height']}x{r['width']}",
+            f"{r['area_px'] / 1e6:.3f} MPx",
+            str(r["tiles"]),
+            _g(r["seconds"], " s"),
+            _g(r["seconds_per_tile"], " s"),
+        ]
+
+    rows = [
+        _row_or_reason(m, n, 6, lambda r, n=n: fill(r, n)) for n in ("tiled_sintel", "tiled_2x")
+    ]
+    return lines + _table(["run", "image", "area", "tiles", "time", "per tile"], rows)
+
+
+def _data(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    data = cfg["data"]
+    lines = [
+        f"### 7. Data pipeline (one DataLoader worker, {data['samples']} samples timed after "
+        f"the first, {data['pairs']} pairs on disk)",
+        "",
+        f"Sintel-like: {_size(data['sintel'])} PNG pair + .flo, augmented to "
+        f"{_size(data['sintel_crop'])}; KITTI-like: {_size(data['kitti'])} PNG pair + 16-bit "
+        f"KITTI flow PNG, augmented to {_size(data['kitti_crop'])}. GeoViT: our datasets with "
+        "`flow_augmentor('sintel_stage_sintel')` / `flow_augmentor('kitti')`; torchvision: "
+        "`torchvision.datasets.Sintel` / `KittiFlow`, no transform (decode-only floor); "
+        "ptlflow 0.4.2: `SintelDataset` / `KittiDataset` with the transforms its "
+        "`FlowDataModule` uses for training.",
+        "",
+    ]
+    rows = []
+    for tree in ("sintel", "kitti"):
+        floor = _cell(m, f"data_{tree}_torchvision")
+        for loader in ("geovit", "torchvision", "ptlflow"):
+            cell = _cell(m, f"data_{tree}_{loader}")
+            if isinstance(cell, str):
+                rows.append([tree, loader, cell, ""])
+                continue
+            ratio = (
+                f"{cell['samples_per_s'] / floor['samples_per_s']:.2f}"
+                if isinstance(floor, dict)
+                else "-"
+            )
+            rows.append([tree, loader, f"{cell['samples_per_s']:.2f}", ratio])
+    return lines + _table(["tree", "loader", "samples/s", "/ torchvision floor"], rows)
+
+
+def _anchor(m: Measurements, cfg: dict[str, Any]) -> list[str]:
+    lines = [
+        f"### 8. Anchor: torchvision RAFT-large vs GeoViT ({_size(cfg['anchor_pair'])}, inference, "
+        "random weights)",
+        "",
+    ]
+    raft = {p: _cell(m, f"anchor_raft_{p}") for p in ("fp32", "bf16")}
+    runs = [
+        ("anchor_raft_fp32", f"RAFT-large, {cfg['raft_updates']} updates", "fp32"),
+        ("anchor_raft_bf16", f"RAFT-large, {cfg['raft_updates']} updates", "bf16"),
+        ("anchor_geovit_fp32", f"GeoViT {cfg['encoder']}, T={cfg['iters']}", "fp32"),
+        ("anchor_geovit_bf16", f"GeoViT {cfg['encoder']}, T={cfg['iters']}", "bf16"),
+        (
+            "anchor_geovit_adaptive",
+            f"GeoViT {cfg['encoder']}, adaptive_stop="
+            f"{cfg['adaptive_stop']} px (at most T={cfg['iters']})",
+            "bf16",
+        ),
+    ]
+    rows = []
+    for name, what, precision in runs:
+        cell = _cell(m, name)
+        if isinstance(cell, str):
+            rows.append([what, precision, cell, "", ""])
+            continue
+        base = raft[precision]
+        ratio = f"{cell['seconds'] / base['seconds']:.2f}" if isinstance(base, dict) else "-"
+        steps = str(cell.get("steps", cell.get("updates", "")))
+        rows.append([what, precision, steps, _g(cell["seconds"], " s"), ratio])
+    lines += _table(["model", "precision", "steps run", "time", "/ RAFT (same precision)"], rows)
+    lines += [
+        "Weights are random (no checkpoint is loaded), so the step count at which "
+        "`adaptive_stop` stops is not representative of a trained model; the row shows the "
+        "mechanism's cost, not its saving.",
+        "",
+    ]
+    return lines
+
+
+def markdown(results: dict[str, Any]) -> str:
+    """The whole report: machine, one row per target, then every measurement."""
+    m: Measurements = results["measurements"]
+    cfg = results["config"]
+    machine = results["machine"]
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    kind = (
+        "**--quick smoke run: tiny sizes, the numbers mean nothing.**"
+        if results["quick"]
+        else "Full run."
+    )
+    lines = [
+        "# GeoViT benchmarks",
+        "",
+        f"Written by `benchmarks/run.py` on {now}. {kind} Total wall time "
+        f"{results.get('total_s', 0) / 60:.1f} min. Every measurement ran in its own process "
+        "(peak memory = that process's `ru_maxrss`); weights are random throughout.",
+        "",
+        "## Machine",
+        "",
+    ]
+    lines += _table(
+        ["CPU", "cores", "RAM", "torch", "torchvision", "threads", "python"],
+        [
+            [
+                str(machine["cpu"]),
+                str(machine["cores"]),
+                f"{machine['ram_gib']} GiB",
+                machine["torch"],
+                machine["torchvision"],
+                str(cfg.get("threads", machine["threads"])),
+                machine["python"],
+            ]
+        ],
+    )
+    busy = [name for name, r in m.items() if r.get("load_before", 0) > (machine["cores"] or 1) + 1]
+    if busy:
+        lines += [
+            f"**Warning:** the machine was busy with other work (1-minute load average above "
+            f"cores + 1) when these started: {', '.join(busy)}. Their times are not "
+            "trustworthy; rerun them on a quiet machine (`--only NAME,...`).",
+            "",
+        ]
+    lines += ["## Targets", ""]
+    lines += _table(
+        ["target", "what", "measured", "goal", "status"],
+        [[r["id"], r["what"], r["measured"], r["goal"], r["status"]] for r in results["targets"]],
+    )
+    lines += ["## Measurements", ""]
+    for section in (_ceilings, _encoder, _refinement, _training, _ckpt, _tiled, _data, _anchor):
+        lines += section(m, cfg)
+    return "\n".join(lines)
+
+
+def write_markdown(results: dict[str, Any], path: Path) -> None:
+    path.write_text(markdown(results))
