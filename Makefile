@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.geovit-installed
 PIP    := $(BIN)/python -m pip
 
-.PHONY: install demo test lint clean
+.PHONY: install demo demo-ablation test bench lint clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,17 +15,24 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
-# Until the training demo lands (issue 8), the demo is the smallest real thing
-# that exists: the CLI's help, exact file-format round trips and colour renders.
+# The demo: train a tiny GeoViT on SyntheticFlow, validate (tiled), predict, summarise
+# (outputs/demo/summary.json). Under 10 minutes on 2 CPU cores, install included.
 demo: $(STAMP)
-	$(BIN)/geovit --help
-	$(BIN)/python scripts/demo_formats.py --out outputs/demo
+	$(BIN)/python scripts/demo.py --out outputs/demo
+
+# The decoder table in miniature: linear vs warping vs cost-volume head, same budget.
+demo-ablation: $(STAMP)
+	$(BIN)/python scripts/demo_ablation.py --out outputs/demo_ablation
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+# Benchmarks (not part of `make test`): about 20 minutes on a 2-core CPU; see BENCHMARKS.md.
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py --markdown BENCHMARKS.md --json benchmarks/results.json
+
 lint: $(STAMP)
-	$(BIN)/ruff check geovit datamodules tests scripts
+	$(BIN)/ruff check geovit datamodules tests scripts benchmarks
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

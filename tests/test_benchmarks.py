@@ -146,7 +146,10 @@ def test_run_rejects_an_unknown_measurement():
 @pytest.mark.slow
 def test_run_quick_measures_everything(tmp_path):
     markdown, results_json = tmp_path / "BENCH.md", tmp_path / "results.json"
-    done = _run("run.py", "--quick", "--markdown", str(markdown), "--json", str(results_json))
+    # --no-ptlflow: a ptlflow that an earlier full run installed in ~/.cache would otherwise be
+    # timed on --quick's tiny images, below its fixed training crop
+    done = _run("run.py", "--quick", "--no-ptlflow", "--markdown", str(markdown),
+                "--json", str(results_json))  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     results = json.loads(results_json.read_text())
     measured = results["measurements"]

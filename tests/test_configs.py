@@ -44,7 +44,14 @@ EVALS = {
     "stereo/eval_eth3d": "stereo/mix",
     "depth/eval_demon": "depth/demon",
 }
-DEMOS = ("demo/flow_synthetic", "demo/stereo_synthetic", "demo/depth_synthetic")
+DEMOS = (
+    "demo/flow_synthetic",
+    "demo/flow_synthetic_warping",
+    "demo/stereo_synthetic",
+    "demo/depth_synthetic",
+)
+#: demo ablation heads, composed on the flow demo
+DEMO_HEADS = ("demo/heads/linear", "demo/heads/warping")
 #: C+T ablations, composed on the T stage here (and on C too in test_configs_paper.py)
 ABLATIONS = tuple(
     f"ablations/{name}"
@@ -78,6 +85,8 @@ def compositions() -> dict[str, tuple[str, tuple[str, ...]]]:
         runs[name] = ("fit", ("flow/things", name))
     for name in TRAINER_PRESETS:
         runs[name] = ("fit", ("flow/chairs", name))
+    for name in DEMO_HEADS:
+        runs[name] = ("fit", ("demo/flow_synthetic", name))
     return runs
 
 
@@ -157,7 +166,10 @@ def test_config_parses_with_print_config(name: str) -> None:
     subcommand, files = compositions()[name]
     config = parse(*files, subcommand=subcommand)
     # demos name their task (demo/flow_synthetic); everything else lives in its task's folder
-    folder = name.split("/")[1].split("_")[0] if name in DEMOS else files[0].split("/")[0]
+    folder = (
+        name.split("/")[1].split("_")[0] if name in DEMOS
+        else "flow" if name in DEMO_HEADS else files[0].split("/")[0]
+    )  # fmt: skip
     task = TASK_OF_FOLDER[folder]
     assert config["model"]["class_path"] == f"geovit.tasks.{task}"
     assert config["model"]["init_args"]["model"]["class_path"] == "geovit.model.GeoViT"

@@ -123,7 +123,7 @@ def test_trainer_preset_changes_only_the_trainer_setup(preset: str) -> None:
 
 def test_ddp_preset_composes_on_the_demo_too() -> None:
     config = parse("demo/flow_synthetic", "trainer/ddp_8gpu")
-    assert total_batch(config) == 8  # the demo's batch 8, now 1 per GPU
+    assert total_batch(config) == 8  # batch_size 1 per GPU x 8 GPUs (the demo itself: 4 on 1 CPU)
     assert dig(config, f"{ENCODER}.grad_checkpointing") is True
 
 

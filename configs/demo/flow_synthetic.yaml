@@ -1,11 +1,21 @@
-# Demo: a tiny GeoViT (random init, refinement head) on procedural flow scenes, CPU, minutes.
-#   geovit fit --config configs/demo/flow_synthetic.yaml
+# Demo: a tiny random-init GeoViT on procedural flow scenes (SyntheticFlow), CPU, about 6 minutes.
+#   geovit fit --config configs/demo/flow_synthetic.yaml        (make demo runs this and more)
+#
+# The refinement head is the paper's "RAFT (ViT context)" decoder (geovit.heads.CostVolumeHead):
+# the ViT's features seed the ConvGRU's hidden state and context, RAFT's correlation pyramid
+# supplies the matching. Why not the pure image-warping head: from random init, a ViT has to
+# discover cross-frame matching by itself, and in this CPU budget it does not (measured: the
+# validation EPE stays at the zero-flow baseline for >= 3000 steps at patch 4/8/16 and widths
+# 48-128; the paper's random-init row, Table 4a, fails too: 13.49 EPE). `make demo-ablation`
+# trains the linear and the warping head for the same budget and shows exactly that.
+# Validation is tiled (128x128 tiles, stride 64: 2 tiles per 128x192 image), like the paper's.
 seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 600
-  val_check_interval: 200
+  precision: bf16-mixed  # bf16 autocast: ~2x faster than fp32 on this CPU (AMX)
+  max_steps: 500
+  val_check_interval: 250
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   default_root_dir: outputs/demo
@@ -13,31 +23,33 @@ trainer:
     - class_path: lightning.pytorch.loggers.CSVLogger
       init_args: {save_dir: outputs/demo, name: flow_synthetic}
 checkpoint:
-  every_n_train_steps: 200
+  every_n_train_steps: 250
   monitor: val/synthetic/epe
   mode: min
 model:
   class_path: geovit.tasks.FlowTask
   init_args:
-    lr: 1.0e-3
+    lr: 4.0e-4
+    tile_size: [128, 128]
+    tile_stride: 64
     model:
       class_path: geovit.model.GeoViT
       init_args:
-        iters: 2
+        iters: 4
         encoder:
           class_path: geovit.backbones.VideoViT
-          init_args: {embed_dim: 96, depth: 4, num_heads: 4}
+          init_args: {embed_dim: 64, depth: 2, num_heads: 2, patch_size: 8}
         head:
-          class_path: geovit.heads.RefinementHead
-          init_args: {in_channels: 96, out_channels: 2, factor: 16}
+          class_path: geovit.heads.CostVolumeHead
+          init_args: {in_channels: 64, out_channels: 2, factor: 8}
         geometry:
           class_path: geovit.geometry.FlowGeometry
 data:
   class_path: datamodules.SyntheticFlowDataModule
   init_args:
-    size: [64, 96]
-    train_length: 4800
-    val_length: 64
-    batch_size: 8
-    eval_batch_size: 16
-    num_workers: 0
+    size: [128, 192]
+    train_length: 2000
+    val_length: 32
+    batch_size: 4
+    eval_batch_size: 8
+    num_workers: 1

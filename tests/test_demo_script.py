@@ -1,0 +1,57 @@
+"""The demo driver's own logic (scripts/demo.py): the baseline it prints and the files it picks.
+
+The full ``make demo`` trains for minutes and is not part of the test suite; these check the
+parts that decide what the demo reports."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from datamodules import SyntheticFlowDataModule
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture(scope="module")
+def demo():
+    spec = importlib.util.spec_from_file_location("geovit_demo_script", SCRIPTS / "demo.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_zero_flow_baseline_is_the_mean_flow_norm_of_the_held_out_set(demo, tmp_path) -> None:
+    data = {"size": [32, 48], "train_length": 4, "val_length": 5, "batch_size": 2,
+            "eval_batch_size": 2, "num_workers": 0}  # fmt: skip
+    config = tmp_path / "demo.yaml"
+    config.write_text(yaml.safe_dump({"data": {"init_args": data}}))
+    epe, samples = demo.zero_flow_epe(config)
+    module = SyntheticFlowDataModule(**{**data, "size": (32, 48)})
+    (held_out,) = module.val_sets.values()
+    flows = torch.stack([held_out[i]["flow"] for i in range(5)])  # (5,2,H,W), all valid
+    assert samples == 5
+    assert epe == pytest.approx(float(flows.norm(dim=1).double().mean()), rel=1e-6)
+    assert epe > 0.5  # the scenes move: a baseline of ~0 would make the demo's ratio meaningless
+
+
+def test_best_checkpoint_prefers_the_monitored_one_over_last(demo, tmp_path) -> None:
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"")
+    assert demo.best_checkpoint(tmp_path) == tmp_path / "checkpoints" / "last.ckpt"
+    (tmp_path / "checkpoints" / "step0000250.ckpt").write_bytes(b"")
+    assert demo.best_checkpoint(tmp_path) == tmp_path / "checkpoints" / "step0000250.ckpt"
+
+
+def test_last_logged_reads_the_final_value_and_names_a_missing_key(demo, tmp_path) -> None:
+    csv = tmp_path / "metrics.csv"
+    csv.write_text("step,val/synthetic/epe,train/loss\n10,,3.0\n249,2.5,\n499,1.25,\n")
+    assert demo.last_logged(csv, "val/synthetic/epe") == 1.25
+    with pytest.raises(SystemExit, match="has no value for val/other/epe"):
+        demo.last_logged(csv, "val/other/epe")
