@@ -16,6 +16,10 @@ the stock CLI:
 * the resolved config is saved as ``config.yaml`` in the run folder and logged
   to every logger (``resolved_config``);
 * a check that model and data serve the same task;
+* ``trainer.precision: auto`` (:mod:`geovit.precision`): bf16/fp16 mixed precision where the
+  device computes it natively, ``32-true`` elsewhere; resolved while parsing, so
+  ``--print_config`` and the run's ``config.yaml`` show the resolved value, and logged with
+  its reason;
 * clear errors for bad input before anything runs (:class:`ConfigError`): a config value a
   class refuses is reported as that class's own message (not jsonargparse's Union dump), and
   ``fit`` refuses a training crop that a dataset's images cannot give (probed at setup);
@@ -45,9 +49,11 @@ from lightning.pytorch.callbacks import (
 )
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.plugins import CheckpointIO, TorchCheckpointIO
+from lightning.pytorch.utilities import rank_zero_info
 
 from datamodules.check import check_training_crops
 from datamodules.datamodule import GeometryDataModule
+from geovit.precision import GeoViTTrainer, PrecisionChoice, resolve_precision
 from geovit.tasks import GeometryTask
 from geovit.tasks.depth import DepthTask
 from geovit.tasks.flow import FlowTask
@@ -189,8 +195,35 @@ class LogConfigCallback(SaveConfigCallback):
 
     def save_config(self, trainer: Trainer, pl_module: Any, stage: str) -> None:
         config = self.parser.dump(self.config, skip_none=False)
+        logged = {"resolved_config": config}
+        choice = getattr(trainer, "precision_choice", None)
+        if choice is not None:  # why ``precision: auto`` became what the config now says
+            logged["precision_auto"] = choice.describe()
         for experiment_logger in trainer.loggers:
-            experiment_logger.log_hyperparams({"resolved_config": config})
+            experiment_logger.log_hyperparams(logged)
+
+
+class GeoViTArgumentParser(LightningArgumentParser):
+    """LightningCLI's parser that resolves ``trainer.precision: auto`` while parsing.
+
+    The resolution runs before jsonargparse's own parse step (which prints ``--print_config``
+    and validates), so the printed and the saved config hold the precision that runs.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        #: ``"<subcommand>."`` (or ``""``) -> the resolved ``precision: auto``
+        self.precision_choices: dict[str, PrecisionChoice] = {}
+
+    def _parse_common(self, cfg: Any, *args: Any, **kwargs: Any) -> Any:
+        # jsonargparse's one step between reading every source and printing/validating
+        for prefix in ("", *(f"{name}." for name in SUBCOMMANDS)):
+            key = f"{prefix}trainer.precision"
+            if cfg.get(key) != "auto":
+                continue
+            accelerator = cfg.get(f"{prefix}trainer.accelerator") or "auto"
+            cfg[key], self.precision_choices[prefix] = resolve_precision("auto", accelerator)
+        return super()._parse_common(cfg, *args, **kwargs)
 
 
 class GeoViTCLI(LightningCLI):
@@ -250,6 +283,19 @@ class GeoViTCLI(LightningCLI):
             }
         )
 
+    def precision_choice(self) -> PrecisionChoice | None:
+        """The resolved ``precision: auto`` of this run, ``None`` when it was given explicitly.
+
+        It is resolved by whichever parser read the value: the subcommand's parser for config
+        files and options, the main parser for a dict/Namespace given to the CLI.
+        """
+        prefix = f"{self.subcommand}." if self.subcommand else ""
+        for parser, key in ((self._parser(self.subcommand), ""), (self.parser, prefix)):
+            choice = getattr(parser, "precision_choices", {}).get(key)
+            if choice is not None:
+                return choice
+        return None
+
     def instantiate_trainer(self, **kwargs: Any) -> Trainer:
         """The configured trainer, with a rich progress bar unless bars are off or one is set."""
         config = self.config_init[self.subcommand] if self.subcommand else self.config_init
@@ -266,7 +312,12 @@ class GeoViTCLI(LightningCLI):
         if not own_io and isinstance(trainer.get("strategy", "auto"), str):
             io = CheckedCheckpointIO(self.model, verified=getattr(self, "_verified", None))
             kwargs["plugins"] = [*plugins, io]
-        return super().instantiate_trainer(**kwargs)
+        choice = self.precision_choice()
+        if choice is not None:
+            rank_zero_info(f"GeoViT: {choice.describe()}")
+        built = super().instantiate_trainer(**kwargs)
+        built.precision_choice = choice or built.precision_choice
+        return built
 
     def instantiate_classes(self) -> None:
         """Build model, data and trainer; a value a class refuses becomes a :class:`ConfigError`
@@ -306,6 +357,8 @@ def run(argv: list[str]) -> int:
         datamodule_class=GeometryDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
+        trainer_class=GeoViTTrainer,
+        parser_class=GeoViTArgumentParser,
         trainer_defaults={**TRAINER_DEFAULTS, "callbacks": persistent_callbacks()},
         save_config_callback=LogConfigCallback,
         save_config_kwargs={"overwrite": True},

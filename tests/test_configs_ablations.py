@@ -15,6 +15,8 @@ import pytest
 from test_configs import ABLATIONS, TRAINER_PRESETS, changed_keys, dig, parse
 from test_configs_paper import MAE_ST, PAPER, total_batch
 
+from geovit.precision import choose_precision, detect_hardware
+
 #: what each ablation changes (flattened key -> value), all under the C+T setting
 ENCODER = "model.init_args.model.init_args.encoder.init_args"
 HEAD = "model.init_args.model.init_args.head"
@@ -62,20 +64,24 @@ ABLATION_CHANGES: dict[str, dict[str, Any]] = {
 #: rows of the ablation tables that ARE the default C stage: composing them changes nothing
 DEFAULT_ROWS = ("backbone_mae_st", "iters_6", "decoder_warping")
 
+#: what the presets' ``precision: auto`` resolves to on this machine (``--print_config``)
+AUTO_CPU = choose_precision("cpu", detect_hardware()).precision
+AUTO_GPU = choose_precision("gpu", detect_hardware()).precision
+
 PRESET_CHANGES: dict[str, dict[str, Any]] = {
     "trainer/cpu": {
         "trainer.accelerator": "cpu",
         "trainer.devices": 1,
         "trainer.num_nodes": 1,
         "trainer.strategy": "auto",
-        "trainer.precision": "32-true",
+        "trainer.precision": AUTO_CPU,
     },
     "trainer/ddp_8gpu": {
         "trainer.accelerator": "gpu",
         "trainer.devices": 8,
         "trainer.num_nodes": 1,
         "trainer.strategy": "ddp",
-        "trainer.precision": "bf16-mixed",
+        "trainer.precision": AUTO_GPU,
         f"{ENCODER}.grad_checkpointing": True,
         "data.init_args.batch_size": 1,
     },
@@ -84,7 +90,7 @@ PRESET_CHANGES: dict[str, dict[str, Any]] = {
         "trainer.devices": 4,
         "trainer.num_nodes": 2,
         "trainer.strategy": "ddp",
-        "trainer.precision": "bf16-mixed",
+        "trainer.precision": AUTO_GPU,
         f"{ENCODER}.grad_checkpointing": True,
         "data.init_args.batch_size": 1,
     },

@@ -13,7 +13,7 @@ seed_everything: 0
 trainer:
   accelerator: cpu
   devices: 1
-  precision: bf16-mixed  # bf16 autocast: ~2x faster than fp32 on this CPU (AMX)
+  precision: auto  # bf16-mixed where the CPU computes bf16 natively (AMX, AVX512-BF16), else 32-true
   max_steps: 500
   val_check_interval: 250
   check_val_every_n_epoch: null

@@ -1,4 +1,4 @@
-# Trainer preset: the paper's hardware, one node with 8 GPUs, DDP, bf16 mixed precision and
+# Trainer preset: the paper's hardware, one node with 8 GPUs, DDP, automatic mixed precision and
 # activation (gradient) checkpointing in the ViT blocks ("our largest model can be trained on
 # just 8 V100 GPUs ... using techniques such as gradient checkpointing", paper section 3).
 # Give it AFTER the stage config (later files override earlier ones; given first, the stage's
@@ -15,7 +15,9 @@ trainer:
   devices: 8
   num_nodes: 1
   strategy: ddp
-  precision: bf16-mixed
+  # auto: bf16-mixed on compute capability >= 8.0 (A100, H100), 16-mixed with gradient scaling
+  # below (the paper's V100s have no bf16), 32-true without CUDA. An explicit value wins.
+  precision: auto
 model:
   init_args:
     model:

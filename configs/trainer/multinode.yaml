@@ -1,4 +1,4 @@
-# Trainer preset: several GPU nodes, DDP, bf16 mixed precision, activation checkpointing (as
+# Trainer preset: several GPU nodes, DDP, automatic mixed precision, activation checkpointing (as
 # trainer/ddp_8gpu.yaml). Give it AFTER the stage config. The node count and the GPUs per node
 # come from the launcher's environment, passed on the command line (a YAML file cannot read
 # environment variables, and Lightning refuses values that disagree with SLURM/torchrun):
@@ -21,7 +21,7 @@ trainer:
   num_nodes: 2
   devices: 4
   strategy: ddp
-  precision: bf16-mixed
+  precision: auto  # bf16-mixed on compute capability >= 8.0, else 16-mixed (see ddp_8gpu.yaml)
 model:
   init_args:
     model:
