@@ -131,8 +131,9 @@ def choose_precision(accelerator: str | Accelerator, hardware: Hardware) -> Prec
         if native:
             return PrecisionChoice("bf16-mixed", f"{name} computes bf16 natively "
                                    f"({', '.join(native)})")  # fmt: skip
-        return PrecisionChoice("32-true", f"{name} has no native bf16 (no amx_bf16, no "
-                               "avx512_bf16): bf16 would be emulated, far slower than fp32")  # fmt: skip
+        reason = (f"{name} has no native bf16 (no amx_bf16, no avx512_bf16): bf16 would be "
+                  "emulated, far slower than fp32")  # fmt: skip
+        return PrecisionChoice("32-true", reason)
     return PrecisionChoice("32-true", f"no bf16/fp16 rule for accelerator {kind!r}")
 
 
