@@ -24,8 +24,10 @@ demo: $(STAMP)
 demo-ablation: $(STAMP)
 	$(BIN)/python scripts/demo_ablation.py --out outputs/demo_ablation
 
+# --durations=20: the 20 slowest tests in every log, so a path that is fast on one CPU and slow
+# on another (bf16 on a CPU without AMX/AVX512-BF16) shows up; no test asserts a wall time.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=20
 
 # Benchmarks (not part of `make test`): about 20 minutes on a 2-core CPU; see BENCHMARKS.md.
 bench: $(STAMP)

@@ -26,6 +26,7 @@ from geovit.backbones import VideoViT
 from geovit.factory import build_geovit
 from geovit.losses import sequence_loss
 from geovit.model import GeoViT
+from geovit.precision import choose_precision, detect_hardware
 
 __all__ = [
     "Batch",
@@ -239,6 +240,10 @@ def describe_machine(device: torch.device | str = "cpu") -> dict[str, Any]:
         "threads": torch.get_num_threads(),
         "platform": platform.platform(),
     }
+    choice = choose_precision("cpu", detect_hardware())
+    info["cpu_capability"] = torch.backends.cpu.get_cpu_capability()  # e.g. AVX2, AVX512
+    info["native_bf16"] = choice.precision == "bf16-mixed"
+    info["precision_auto"] = choice.describe()
     if torch.device(device).type == "cuda":
         props = torch.cuda.get_device_properties(device)
         info["gpu"] = props.name
@@ -248,6 +253,21 @@ def describe_machine(device: torch.device | str = "cpu") -> dict[str, Any]:
 
 class Unavailable(Exception):
     """A measurement that cannot run here; the message says why (it goes into the table)."""
+
+
+#: the start of the reason of a bf16 measurement skipped on a CPU that emulates bf16
+NO_NATIVE_BF16 = "n/a: no native bf16"
+
+
+def require_native_bf16(native: bool, why: str) -> None:
+    """Raise :class:`Unavailable` (``n/a: no native bf16 (why)``) unless ``native``.
+
+    Emulated bf16 runs hundreds of times slower than fp32 (a 2048^2 matmul: 0.2 vs 78 GFLOP/s
+    on an AVX2 EPYC), so a ViT-L bf16 measurement would take hours and say nothing about the
+    code.
+    """
+    if not native:
+        raise Unavailable(f"{NO_NATIVE_BF16} ({why})")
 
 
 _VIEW_NODES = frozenset(

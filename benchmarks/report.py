@@ -23,12 +23,18 @@ class Missing(Exception):
     """A target's input measurement is absent; the message says which and why."""
 
 
+class NotApplicable(Missing):
+    """A target of bf16 itself on a machine without native bf16 (reason ``n/a: ...``)."""
+
+
 def need(measurements: Measurements, name: str) -> dict[str, Any]:
     """The result of ``name``, or :class:`Missing` saying why there is none."""
     result = measurements.get(name)
     if result is None:
         raise Missing(f"{name} not run")
     if "unavailable" in result:
+        if str(result["unavailable"]).startswith("n/a:"):
+            raise NotApplicable(result["unavailable"])
         raise Missing(f"{name} not available: {result['unavailable']}")
     if "error" in result:
         raise Missing(f"{name} failed: {result['error']}")
@@ -171,6 +177,8 @@ def evaluate_targets(measurements: Measurements) -> list[dict[str, Any]]:
         row: dict[str, Any] = {"id": target.id, "what": target.what, "goal": target.goal}
         try:
             value, text = target.value(measurements)
+        except NotApplicable as reason:
+            row.update(measured="-", value=None, met=None, status=str(reason))
         except Missing as reason:
             row.update(measured="-", value=None, met=None, status=f"not measured: {reason}")
         else:
@@ -281,6 +289,11 @@ def _encoder(m: Measurements, cfg: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _fast(cfg: dict[str, Any]) -> str:
+    """The precision of the measurements whose target does not depend on it."""
+    return "bf16 autocast" if cfg.get("native_bf16", True) else "fp32 (no native bf16)"
+
+
 def _size(pair: list[int]) -> str:
     return f"{pair[0]}x{pair[1]}"
 
@@ -288,8 +301,8 @@ def _size(pair: list[int]) -> str:
 def _refinement(m: Measurements, cfg: dict[str, Any]) -> list[str]:
     cell = _cell(m, "refinement")
     lines = [
-        f"### 3. Refinement overhead ({cfg['encoder']}, {_size(cfg['pair'])}, bf16 "
-        "autocast inference)",
+        f"### 3. Refinement overhead ({cfg['encoder']}, {_size(cfg['pair'])}, "
+        f"{_fast(cfg)} inference)",
         "",
     ]
     if isinstance(cell, str):
@@ -360,7 +373,7 @@ def _training(m: Measurements, cfg: dict[str, Any]) -> list[str]:
 def _ckpt(m: Measurements, cfg: dict[str, Any]) -> list[str]:
     lines = [
         f"### 5. Activation checkpointing ({cfg['encoder']}, T={cfg['iters']}, "
-        f"{_size(cfg['ckpt_pair'])}, batch 1, bf16)",
+        f"{_size(cfg['ckpt_pair'])}, batch 1, {_fast(cfg)})",
         "",
     ]
     rows = [
@@ -374,7 +387,7 @@ def _ckpt(m: Measurements, cfg: dict[str, Any]) -> list[str]:
 def _tiled(m: Measurements, cfg: dict[str, Any]) -> list[str]:
     lines = [
         f"### 6. Tiled evaluation ({cfg['encoder']}, tile {_size(cfg['tile'])}, stride "
-        f"{cfg['tile_stride']}, Gaussian blend, eval iters {cfg['eval_iters']}, bf16)",
+        f"{cfg['tile_stride']}, Gaussian blend, eval iters {cfg['eval_iters']}, {_fast(cfg)})",
         "",
     ]
 
@@ -442,12 +455,14 @@ def _anchor(m: Measurements, cfg: dict[str, Any]) -> list[str]:
             "anchor_geovit_adaptive",
             f"GeoViT {cfg['encoder']}, adaptive_stop="
             f"{cfg['adaptive_stop']} px (at most T={cfg['iters']})",
-            "bf16",
+            "bf16" if cfg.get("native_bf16", True) else "fp32",
         ),
     ]
     rows = []
     for name, what, precision in runs:
         cell = _cell(m, name)
+        if isinstance(cell, dict):
+            precision = cell.get("precision", precision)
         if isinstance(cell, str):
             rows.append([what, precision, cell, "", ""])
             continue
@@ -463,6 +478,15 @@ def _anchor(m: Measurements, cfg: dict[str, Any]) -> list[str]:
         "",
     ]
     return lines
+
+
+def _native(machine: dict[str, Any], cfg: dict[str, Any]) -> str:
+    """``yes``/``no`` with the reason (precision: auto's rule, or the --native-bf16 override)."""
+    native = cfg.get("native_bf16", machine.get("native_bf16"))
+    if native is None:
+        return "?"
+    note = cfg.get("bf16_note") or machine.get("precision_auto", "")
+    return f"{'yes' if native else 'no'} ({note})" if note else ("yes" if native else "no")
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -487,10 +511,13 @@ def markdown(results: dict[str, Any]) -> str:
         "",
     ]
     lines += _table(
-        ["CPU", "cores", "RAM", "torch", "torchvision", "threads", "python"],
+        ["CPU", "capability", "native bf16", "cores", "RAM", "torch", "torchvision", "threads",
+         "python"],  # fmt: skip
         [
             [
                 str(machine["cpu"]),
+                str(machine.get("cpu_capability", "?")),
+                _native(machine, cfg),
                 str(machine["cores"]),
                 f"{machine['ram_gib']} GiB",
                 machine["torch"],

@@ -45,6 +45,7 @@ from bench_common import (
     median,
     mem_available_bytes,
     peak_rss_bytes,
+    require_native_bf16,
     saved_tensor_bytes,
     synthetic_batch,
     time_calls,
@@ -113,6 +114,22 @@ class Config:
     ptlflow_dir: str | None = None
     ptlflow_missing: str | None = None  # why ptlflow cannot be used, if it cannot
     memory_margin: float = 0.9  # run without checkpointing only below this share of free RAM
+    # whether the CPU computes bf16 natively (AMX / AVX512-BF16; ``--native-bf16``). Without it
+    # the bf16-only measurements are n/a, and those whose target does not depend on the
+    # precision (refinement overhead, checkpointing, tiling, adaptive stop) run in fp32: the
+    # precision ``precision: auto`` trains in on such a machine.
+    native_bf16: bool = True
+    bf16_note: str = ""  # why native_bf16 is what it is
+
+
+def fast(cfg: Config) -> bool:
+    """bf16 autocast for the precision-independent measurements: where it is native."""
+    return cfg.native_bf16
+
+
+def bf16_only(cfg: Config) -> None:
+    """A measurement of bf16 itself: n/a without native bf16 (see ``require_native_bf16``)."""
+    require_native_bf16(cfg.native_bf16, cfg.bf16_note)
 
 
 FULL = Config(
@@ -174,6 +191,8 @@ QUICK = replace(
 
 # --- measurements ----------------------------------------------------------------------------
 def _peak(cfg: Config, dtype: torch.dtype) -> dict[str, Any]:
+    if dtype == torch.bfloat16:
+        bf16_only(cfg)
     n = cfg.matmul_n
     generator = torch.Generator().manual_seed(0)
     a = torch.randn(n, n, generator=generator).to(dtype)
@@ -184,6 +203,8 @@ def _peak(cfg: Config, dtype: torch.dtype) -> dict[str, Any]:
 
 
 def _encoder(cfg: Config, bf16: bool) -> dict[str, Any]:
+    if bf16:
+        bf16_only(cfg)
     torch.manual_seed(0)
     encoder = build_encoder(cfg.encoder)
     batch = synthetic_batch(*cfg.pair)
@@ -222,14 +243,15 @@ def _encoder(cfg: Config, bf16: bool) -> dict[str, Any]:
 
 
 def _refinement(cfg: Config) -> dict[str, Any]:
-    """One refinement iteration split into its parts, bf16 autocast inference."""
+    """One refinement iteration split into its parts, inference in bf16 autocast where the
+    CPU computes bf16 natively, else fp32."""
     torch.manual_seed(0)
     model = build_model(cfg.encoder, iters=cfg.iters).eval()
     batch = synthetic_batch(*cfg.pair)
     head, geometry, factor = model.head, model.geometry, model.head.factor
     image1, image2, flow = batch.image1, batch.image2, batch.flow  # ground truth as g_{t-1}
     small = 10 if not cfg.quick else 3
-    with torch.inference_mode(), autocast("cpu", True):
+    with torch.inference_mode(), autocast("cpu", fast(cfg)):
         warped, _ = warp(image2, flow)
         features = model.encoder(image1, warped)  # (1, C, h, w)
         state = head.init_state(features, image1, image2)
@@ -259,12 +281,15 @@ def _refinement(cfg: Config) -> dict[str, Any]:
     refinement = result["warp_s"] + result["decoder_s"] + result["geometry_s"]
     result["iteration_s"] = result["encoder_s"] + refinement
     result["overhead_fraction"] = refinement / result["iteration_s"]
+    result["precision"] = "bf16" if fast(cfg) else "fp32"
     return result
 
 
 def _train(cfg: Config, bf16: bool) -> dict[str, Any]:
     """Full training step at the shared pair, encoder blocks checkpointed: without it fp32 at
     T=6 would keep ~19 GiB of activations (see BENCHMARKS.md section 4)."""
+    if bf16:
+        bf16_only(cfg)
     torch.manual_seed(0)
     model = build_model(cfg.encoder, iters=cfg.iters, grad_checkpointing=True).train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-5)
@@ -285,6 +310,7 @@ def _train(cfg: Config, bf16: bool) -> dict[str, Any]:
 def _train_loss(cfg: Config) -> dict[str, Any]:
     """Loss after a few AdamW steps, fp32 vs bf16 from one init on the same batches, plus
     fp32 from a second init: the run-to-run spread that counts as noise."""
+    bf16_only(cfg)
     h, w = cfg.loss_pair
     data = SyntheticFlow(length=cfg.loss_steps * cfg.loss_batch, size=(h, w), seed=3)
     batches = []
@@ -312,7 +338,8 @@ def _train_loss(cfg: Config) -> dict[str, Any]:
 
 
 def _ckpt(cfg: Config, on: bool) -> dict[str, Any]:
-    """bf16 training step at ``ckpt_pair`` with or without activation checkpointing."""
+    """Training step at ``ckpt_pair`` with or without activation checkpointing, in bf16
+    autocast where the CPU computes bf16 natively, else fp32."""
     torch.manual_seed(0)
     model = build_model(cfg.encoder, iters=cfg.iters, grad_checkpointing=on).train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-5)
@@ -322,7 +349,7 @@ def _ckpt(cfg: Config, on: bool) -> dict[str, Any]:
         # Without checkpointing every step keeps its encoder activations: predict the peak
         # from one encoder forward's saved tensors and refuse to start a run that would not fit.
         def one_forward() -> None:
-            with autocast("cpu", True):
+            with autocast("cpu", fast(cfg)):
                 model.encoder(batch.image1, batch.image2)
 
         activations, casts = saved_tensor_bytes(one_forward)
@@ -337,11 +364,14 @@ def _ckpt(cfg: Config, on: bool) -> dict[str, Any]:
                 f"{cfg.memory_margin:.0%} of the {available / GIB:.1f} GiB available"
             )
     print("  warm-up step at T=1", flush=True)
-    train_step(model, optimizer, batch, bf16=True, iters=1)
+    train_step(model, optimizer, batch, bf16=fast(cfg), iters=1)
     times = time_calls(
-        lambda: train_step(model, optimizer, batch, bf16=True), repeats=cfg.train_repeats, warmup=0
+        lambda: train_step(model, optimizer, batch, bf16=fast(cfg)),
+        repeats=cfg.train_repeats,
+        warmup=0,
     )
     result.update({"step_s": median(times), "times_s": times})
+    result["precision"] = "bf16" if fast(cfg) else "fp32"
     return result
 
 
@@ -356,7 +386,7 @@ def _tiled(cfg: Config, index: int) -> dict[str, Any]:
     def predict(image1: torch.Tensor, image2: torch.Tensor) -> torch.Tensor:
         return model(image1, image2, iters=cfg.eval_iters)[-1]
 
-    with torch.inference_mode(), autocast("cpu", True):
+    with torch.inference_mode(), autocast("cpu", fast(cfg)):
         predict(batch.image1[..., :tile_h, :tile_w], batch.image2[..., :tile_h, :tile_w])
         times = time_calls(lambda: tiler(predict, batch.image1, batch.image2), repeats=1, warmup=0)
     tiles = tiler.num_tiles(height, width)
@@ -388,6 +418,8 @@ def _data(cfg: Config, loader: str, tree: str) -> dict[str, Any]:
 
 
 def _raft(cfg: Config, bf16: bool) -> dict[str, Any]:
+    if bf16:
+        bf16_only(cfg)
     from torchvision.models.optical_flow import raft_large
 
     torch.manual_seed(0)
@@ -407,7 +439,12 @@ def _raft(cfg: Config, bf16: bool) -> dict[str, Any]:
     return {"seconds": times[0], "updates": cfg.raft_updates}
 
 
-def _geovit(cfg: Config, bf16: bool, adaptive: bool) -> dict[str, Any]:
+def _geovit(cfg: Config, bf16: bool | None, adaptive: bool) -> dict[str, Any]:
+    """GeoViT inference at the anchor pair; ``bf16=None``: bf16 where native, else fp32."""
+    if bf16 is None:
+        bf16 = fast(cfg)
+    elif bf16:
+        bf16_only(cfg)
     torch.manual_seed(0)
     model = build_model(cfg.encoder, iters=cfg.iters).eval()
     batch = synthetic_batch(*cfg.anchor_pair)
@@ -417,7 +454,8 @@ def _geovit(cfg: Config, bf16: bool, adaptive: bool) -> dict[str, Any]:
         times = time_calls(
             lambda: model(batch.image1, batch.image2, adaptive_stop=stop), repeats=1, warmup=0
         )
-    result = {"seconds": times[0], "steps": model.last_steps, "iters": cfg.iters}
+    result = {"seconds": times[0], "steps": model.last_steps, "iters": cfg.iters,
+              "precision": "bf16" if bf16 else "fp32"}  # fmt: skip
     if adaptive:
         result["adaptive_stop"] = cfg.adaptive_stop
     return result
@@ -458,12 +496,18 @@ MEASUREMENTS: dict[str, Measurement] = {
     "encoder_bf16": Measurement(
         "encoder forward, forward+backward, bf16", lambda c: _encoder(c, True), 30
     ),
-    "refinement": Measurement("one refinement iteration in parts, bf16", _refinement, 20),
+    "refinement": Measurement(
+        "one refinement iteration in parts, bf16 where native", _refinement, 20
+    ),
     "train_fp32": Measurement("training step, fp32", lambda c: _train(c, False), 230),
     "train_bf16": Measurement("training step, bf16", lambda c: _train(c, True), 80),
     "train_loss": Measurement("loss after a few steps, fp32 vs bf16", _train_loss, 40),
-    "ckpt_off": Measurement("bf16 step without checkpointing", lambda c: _ckpt(c, False), 110),
-    "ckpt_on": Measurement("bf16 step with checkpointing", lambda c: _ckpt(c, True), 130),
+    "ckpt_off": Measurement(
+        "step without checkpointing, bf16 where native", lambda c: _ckpt(c, False), 110
+    ),
+    "ckpt_on": Measurement(
+        "step with checkpointing, bf16 where native", lambda c: _ckpt(c, True), 130
+    ),
     "tiled_sintel": Measurement("tiled evaluation, Sintel size", lambda c: _tiled(c, 0), 30),
     "tiled_2x": Measurement("tiled evaluation, 2x Sintel area", lambda c: _tiled(c, 1), 50),
     **_data_units(),
@@ -476,7 +520,9 @@ MEASUREMENTS: dict[str, Measurement] = {
         "GeoViT inference, bf16", lambda c: _geovit(c, True, False), 25
     ),
     "anchor_geovit_adaptive": Measurement(
-        "GeoViT inference with adaptive_stop, bf16", lambda c: _geovit(c, True, True), 25
+        "GeoViT inference with adaptive_stop, bf16 where native",
+        lambda c: _geovit(c, None, True),
+        25,
     ),
 }
 
@@ -589,6 +635,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--timeout", type=float, default=3600, help="seconds after which one measurement is killed"
     )
+    parser.add_argument(
+        "--native-bf16",
+        choices=("auto", "yes", "no"),
+        default="auto",
+        help="whether to treat the CPU as computing bf16 natively (auto: AMX or AVX512-BF16, "
+        "as precision: auto decides); 'no' marks the bf16 measurements n/a",
+    )
     return parser.parse_args(argv)
 
 
@@ -615,13 +668,19 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    cfg = replace(QUICK if args.quick else FULL, adaptive_stop=args.adaptive_stop)
     machine = describe_machine()
+    native, note = machine["native_bf16"], machine["precision_auto"]
+    if args.native_bf16 != "auto":
+        native, note = args.native_bf16 == "yes", f"--native-bf16 {args.native_bf16}"
+    cfg = replace(QUICK if args.quick else FULL, adaptive_stop=args.adaptive_stop,
+                  native_bf16=native, bf16_note=note)  # fmt: skip
     print(
         f"machine: {machine['cpu']}, {machine['cores']} cores, {machine['ram_gib']} GiB RAM, "
         f"torch {machine['torch']}, {machine['threads']} threads",
         flush=True,
     )
+    print(f"bf16: {'native' if native else 'not native: bf16 measurements are n/a'} ({note})",
+          flush=True)  # fmt: skip
     estimate = sum(MEASUREMENTS[n].estimate_s for n in names)
     if not cfg.quick:
         print(
@@ -731,6 +790,8 @@ def _config_json(cfg: Config) -> dict[str, Any]:
         "anchor_pair": list(cfg.anchor_pair),
         "threads": cfg.threads if cfg.threads is not None else torch.get_num_threads(),
         "adaptive_stop": cfg.adaptive_stop,
+        "native_bf16": cfg.native_bf16,
+        "bf16_note": cfg.bf16_note,
     }
 
 

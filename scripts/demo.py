@@ -36,6 +36,7 @@ import yaml
 from datamodules import SyntheticFlowDataModule
 from geovit.io import read_flow
 from geovit.metrics import FlowMetrics
+from geovit.precision import NATIVE_BF16_CPU_FLAGS, detect_hardware
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the logged validation EPE of the demo's single validation set
@@ -83,6 +84,24 @@ def best_checkpoint(run: Path) -> Path:
     if not last.is_file():
         raise SystemExit(f"demo: no checkpoint in {run / 'checkpoints'}")
     return last
+
+
+def run_precision(run: Path) -> tuple[str, str | None]:
+    """The precision a run trained in (its saved, resolved ``config.yaml``) and, when the
+    config said ``auto``, why (``precision_auto`` in its ``hparams.yaml``)."""
+    precision = yaml.safe_load((run / "config.yaml").read_text())["trainer"]["precision"]
+    hparams = run / "hparams.yaml"
+    if not hparams.is_file():
+        return str(precision), None
+    return str(precision), yaml.safe_load(hparams.read_text()).get("precision_auto")
+
+
+def cpu_description() -> str:
+    """``"AMD EPYC, no native bf16"`` / ``"<name>, native bf16 (amx_bf16, ...)"``."""
+    hardware = detect_hardware()
+    name = hardware.cpu_capabilities.get("cpu_name") or "unknown CPU"
+    native = [flag for flag in NATIVE_BF16_CPU_FLAGS if hardware.cpu_capabilities.get(flag)]
+    return f"{name}, " + (f"native bf16 ({', '.join(native)})" if native else "no native bf16")
 
 
 def zero_flow_epe(config: Path) -> tuple[float, int]:
@@ -138,6 +157,8 @@ def main() -> int:
     run = new_version(log_root, before, "geovit fit")
     checkpoint = best_checkpoint(run)
     fit_epe = last_logged(run / "metrics.csv", EPE_KEY)
+    precision, precision_reason = run_precision(run)
+    fit_seconds = time.perf_counter() - start
 
     zero_epe, samples = zero_flow_epe(ROOT / config)
 
@@ -174,6 +195,10 @@ def main() -> int:
         "run": str(run.relative_to(ROOT)),
         "predictions": str(predictions.relative_to(ROOT)),
         "sintel_alley_1_frame_0001_epe": sintel_epe,
+        "precision": precision,
+        "precision_auto": precision_reason,
+        "cpu": cpu_description(),
+        "fit_seconds": round(fit_seconds, 1),
         "seconds": round(time.perf_counter() - start, 1),
     }
     (ROOT / out).mkdir(parents=True, exist_ok=True)
@@ -182,6 +207,9 @@ def main() -> int:
     ratio = trained_epe / zero_epe
     print(f"\nGeoViT demo ({summary['seconds']:.0f} s), held-out SyntheticFlow, "
           f"{samples} pairs, tiled validation:")  # fmt: skip
+    print(f"  precision      {precision}" + (f"  [{precision_reason}]" if precision_reason else ""))
+    print(f"  wall time      {summary['seconds']:.0f} s (fit {summary['fit_seconds']:.0f} s) "
+          f"on {summary['cpu']}")  # fmt: skip
     print(f"  zero-flow EPE  {zero_epe:.3f} px")
     print(f"  trained EPE    {trained_epe:.3f} px  ({ratio:.2f} x the baseline)")
     if sintel_epe is not None:

@@ -148,8 +148,10 @@ def test_run_quick_measures_everything(tmp_path):
     markdown, results_json = tmp_path / "BENCH.md", tmp_path / "results.json"
     # --no-ptlflow: a ptlflow that an earlier full run installed in ~/.cache would otherwise be
     # timed on --quick's tiny images, below its fixed training crop
-    done = _run("run.py", "--quick", "--no-ptlflow", "--markdown", str(markdown),
-                "--json", str(results_json))  # fmt: skip
+    # --native-bf16 yes: the bf16 numerics run on tiny tensors whatever the CPU (emulated bf16
+    # is slow, but not at these sizes); the n/a path has its own test below
+    done = _run("run.py", "--quick", "--no-ptlflow", "--native-bf16", "yes", "--markdown",
+                str(markdown), "--json", str(results_json))  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     results = json.loads(results_json.read_text())
     measured = results["measurements"]
@@ -196,7 +198,7 @@ def test_run_quick_measures_everything(tmp_path):
     rows = [line for line in section.splitlines() if line.startswith("| ")][1:]  # no header
     assert [row.split(" | ")[0].lstrip("| ") for row in rows] == TARGET_IDS
     for row in rows:
-        assert re.search(r"\| (met|not met|not measured: .+) \|$", row), row
+        assert re.search(r"\| (met|not met|not measured: .+|n/a: .+) \|$", row), row
 
     # rerunning one measurement updates it and keeps every other result
     again = _run(
@@ -204,6 +206,8 @@ def test_run_quick_measures_everything(tmp_path):
         "--quick",
         "--only",
         "peak_bf16",
+        "--native-bf16",
+        "yes",
         "--markdown",
         str(markdown),
         "--json",
@@ -219,6 +223,37 @@ def test_run_quick_measures_everything(tmp_path):
     }
     section = markdown.read_text().split("## Targets", 1)[1].split("## Measurements", 1)[0]
     assert len([line for line in section.splitlines() if line.startswith("| ")]) == 1 + 9
+
+
+@pytest.mark.slow
+def test_run_without_native_bf16_marks_bf16_targets_na(tmp_path):
+    """On a CPU that emulates bf16 the bf16 measurements are n/a (not failed, not hours long),
+    the precision-independent ones run in fp32, and the machine table says so."""
+    markdown, results_json = tmp_path / "BENCH.md", tmp_path / "results.json"
+    only = "peak_fp32,peak_bf16,encoder_fp32,encoder_bf16,refinement,train_fp32,train_bf16,"
+    only += "train_loss,ckpt_off,ckpt_on"
+    done = _run("run.py", "--quick", "--native-bf16", "no", "--only", only, "--markdown",
+                str(markdown), "--json", str(results_json))  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "bf16: not native: bf16 measurements are n/a (--native-bf16 no)" in done.stdout
+    results = json.loads(results_json.read_text())
+    measured = results["measurements"]
+    na = "n/a: no native bf16 (--native-bf16 no)"
+    for name in ("peak_bf16", "encoder_bf16", "train_bf16", "train_loss"):
+        assert measured[name]["unavailable"] == na, name
+    for name in ("refinement", "ckpt_off", "ckpt_on"):
+        assert measured[name]["precision"] == "fp32", name
+        _check_numbers(name, {k: v for k, v in measured[name].items() if k != "precision"})
+    targets = {row["id"]: row for row in results["targets"]}
+    for target in ("encoder_mfu", "bf16_speedup", "bf16_loss"):
+        assert targets[target]["status"] == na and targets[target]["met"] is None, target
+    for target in ("refinement_overhead", "ckpt_memory", "ckpt_time"):
+        assert targets[target]["status"] in ("met", "not met"), target
+    text = markdown.read_text()
+    machine = text.split("## Machine", 1)[1].split("## Targets", 1)[0]
+    assert "| no (--native-bf16 no) |" in machine
+    assert f"| {results['machine']['cpu_capability']} |" in machine
+    assert "batch 1, fp32 (no native bf16))" in text  # the checkpointing section's precision
 
 
 @pytest.mark.slow

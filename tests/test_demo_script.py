@@ -55,3 +55,17 @@ def test_last_logged_reads_the_final_value_and_names_a_missing_key(demo, tmp_pat
     assert demo.last_logged(csv, "val/synthetic/epe") == 1.25
     with pytest.raises(SystemExit, match="has no value for val/other/epe"):
         demo.last_logged(csv, "val/other/epe")
+
+
+def test_run_precision_reads_the_resolved_precision_and_why(demo, tmp_path) -> None:
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump({"trainer": {"precision": "32-true"}}))
+    assert demo.run_precision(tmp_path) == ("32-true", None)
+    why = "precision: auto -> 32-true (AMD EPYC has no native bf16 ...)"
+    (tmp_path / "hparams.yaml").write_text(yaml.safe_dump({"precision_auto": why}))
+    assert demo.run_precision(tmp_path) == ("32-true", why)
+
+
+def test_cpu_description_says_whether_bf16_is_native(demo) -> None:
+    text = demo.cpu_description()
+    native = torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    assert text.endswith("no native bf16") is (not native)

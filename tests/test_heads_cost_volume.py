@@ -244,3 +244,29 @@ def test_default_parts_are_raft_large() -> None:
         "context_proj": 1024 * 256 + 256,
     }
     assert head.corr_block.out_channels == 4 * 81
+
+
+def test_small_preset_has_raft_small_parts() -> None:
+    """preset="small": torchvision raft_small's feature encoder, correlation lookup (radius 3)
+    and update block, parameter for parameter; a mask predictor is kept for convex upsampling."""
+    from torchvision.models.optical_flow import raft_small
+
+    head = CostVolumeHead(in_channels=64, factor=8, preset="small")
+    reference = raft_small(weights=None)
+
+    def count(module: nn.Module) -> int:
+        return sum(p.numel() for p in module.parameters())
+
+    assert count(head.feature_encoder) == count(reference.feature_encoder)
+    assert count(head.update_block) == count(reference.update_block)
+    assert (head.hidden_channels, head.context_channels) == (96, 64)
+    assert head.corr_block.out_channels == 4 * 49  # 4 levels, (2 * 3 + 1)^2
+    assert head.mask_predictor.convrelu[0].out_channels == 128
+    features, image1, image2 = torch.rand(2, 64, 16, 16), torch.rand(2, 3, 128, 128), torch.rand(
+        2, 3, 128, 128
+    )
+    state = head.init_state(features, image1, image2)
+    delta, _ = head(features, torch.zeros(2, 2, 16, 16), state)
+    assert delta.shape == (2, 2, 128, 128) and torch.isfinite(delta).all()
+    with pytest.raises(ValueError, match=r"preset must be one of \['large', 'small'\]"):
+        CostVolumeHead(in_channels=64, factor=8, preset="medium")  # type: ignore[arg-type]

@@ -41,7 +41,7 @@ model:
           init_args: {embed_dim: 64, depth: 2, num_heads: 2, patch_size: 8}
         head:
           class_path: geovit.heads.CostVolumeHead
-          init_args: {in_channels: 64, out_channels: 2, factor: 8}
+          init_args: {in_channels: 64, out_channels: 2, factor: 8, preset: small}
         geometry:
           class_path: geovit.geometry.FlowGeometry
 data:

@@ -16,11 +16,13 @@ area average of convex-upsampled deltas and cannot be brought back to 1/8 withou
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import torch
 from torch import Tensor, nn
 from torch.nn.modules.instancenorm import InstanceNorm2d
 from torchvision.models.optical_flow.raft import (
+    BottleneckBlock,
     CorrBlock,
     FeatureEncoder,
     FlowHead,
@@ -55,35 +57,59 @@ class CostVolumeState:
     estimate: Tensor
 
 
-def raft_feature_encoder() -> nn.Module:
-    """RAFT-large's feature encoder (instance norm, output 256 channels at 1/8)."""
+#: RAFT's two sizes (torchvision's ``raft_large`` / ``raft_small`` numbers)
+Preset = Literal["large", "small"]
+#: preset -> (hidden, context) channels of the context split
+CONTEXT_SPLIT: dict[str, tuple[int, int]] = {"large": (128, 128), "small": (96, 64)}
+
+
+def raft_feature_encoder(preset: Preset = "large") -> nn.Module:
+    """RAFT's feature encoder at 1/8 with instance norm: large = residual blocks, 256 output
+    channels; small = bottleneck blocks, 128 output channels."""
+    if preset == "small":
+        return FeatureEncoder(
+            block=BottleneckBlock, layers=(32, 32, 64, 96, 128), norm_layer=InstanceNorm2d
+        )
     return FeatureEncoder(
         block=ResidualBlock, layers=(64, 64, 96, 128, 256), norm_layer=InstanceNorm2d
     )
 
 
-def raft_update_block(
-    *, corr_channels: int, hidden_channels: int = 128, context_channels: int = 128
-) -> UpdateBlock:
-    """RAFT-large's update block (REFERENCE.md section 7).
+def raft_corr_block(preset: Preset = "large") -> CorrBlock:
+    """RAFT's correlation pyramid: 4 levels, lookup radius 4 (large) or 3 (small)."""
+    return CorrBlock(num_levels=4, radius=4 if preset == "large" else 3)
 
-    Motion encoder: corr 1x1 -> 256, 3x3 -> 192; flow 7x7 2 -> 128, 3x3 -> 64; joint 3x3 -> 126
-    concatenated with the flow (128). Separable ConvGRU (1,5) then (5,1), input = context +
-    motion features. Flow head 3x3 -> 256, ReLU, 3x3 -> 2.
+
+def raft_update_block(
+    *,
+    corr_channels: int,
+    hidden_channels: int = 128,
+    context_channels: int = 128,
+    preset: Preset = "large",
+) -> UpdateBlock:
+    """RAFT's update block (REFERENCE.md section 7 for large).
+
+    large: motion encoder corr 1x1 -> 256, 3x3 -> 192; flow 7x7 2 -> 128, 3x3 -> 64; joint
+    3x3 -> 126 concatenated with the flow (128). Separable ConvGRU (1,5) then (5,1), input =
+    context + motion features. Flow head 3x3 -> 256, ReLU, 3x3 -> 2.
+    small: motion encoder corr 1x1 -> 96; flow 7x7 -> 64, 3x3 -> 32; joint -> 80 + flow (82);
+    one 3x3 ConvGRU; flow head 3x3 -> 128.
     """
+    large = preset == "large"
     motion = MotionEncoder(
         in_channels_corr=corr_channels,
-        corr_layers=(256, 192),
-        flow_layers=(128, 64),
-        out_channels=128,
+        corr_layers=(256, 192) if large else (96,),
+        flow_layers=(128, 64) if large else (64, 32),
+        out_channels=128 if large else 82,
     )
+    gru = {} if large else {"kernel_size": (3,), "padding": (1,)}
     recurrent = RecurrentBlock(
-        input_size=context_channels + motion.out_channels, hidden_size=hidden_channels
+        input_size=context_channels + motion.out_channels, hidden_size=hidden_channels, **gru
     )
     return UpdateBlock(
         motion_encoder=motion,
         recurrent_block=recurrent,
-        flow_head=FlowHead(in_channels=hidden_channels, hidden_size=256),
+        flow_head=FlowHead(in_channels=hidden_channels, hidden_size=256 if large else 128),
     )
 
 
@@ -94,7 +120,7 @@ class CostVolumeHead(nn.Module):
     the model encodes ``(image1, image2)`` once and passes the same features at every step;
     the head re-queries its correlation pyramid at ``coords0 + estimate`` instead.
 
-    Parts are injected as in torchvision's ``RAFT``; ``None`` builds RAFT-large's.
+    Parts are injected as in torchvision's ``RAFT``; ``None`` builds those of ``preset``.
 
     Args:
         in_channels: channels ``C`` of the ViT features (encoder embed dim, 1024 for ViT-L).
@@ -103,17 +129,22 @@ class CostVolumeHead(nn.Module):
         factor: stride of the ViT features (patch size, 16); a multiple of the feature
             encoder's stride (8).
         scale_values: must be True (the head updates a pixel quantity).
-        hidden_channels, context_channels: RAFT's split of the projected context (128 + 128).
+        preset: which RAFT the default parts come from: ``"large"`` (the paper's ablation) or
+            ``"small"`` (torchvision's ``raft_small`` numbers, about 5x cheaper on a CPU; its
+            mask predictor is kept, 3x3 -> 128, so upsampling stays convex).
+        hidden_channels, context_channels: RAFT's split of the projected context; ``None``:
+            the preset's (128 + 128 large, 96 + 64 small).
         feature_encoder: CNN applied to each image in ``[-1, 1]``; must downsample by 8 (or
-            expose ``downsample_factor``). Default: RAFT-large's (256 channels, instance norm).
+            expose ``downsample_factor``). Default: :func:`raft_feature_encoder`.
         corr_block: torchvision ``CorrBlock`` contract: ``build_pyramid(fmap1, fmap2)`` stores
             the pyramid in ``corr_pyramid``, ``index_pyramid(centroids_coords)`` reads it, and
-            ``out_channels``. Default ``CorrBlock(num_levels=4, radius=4)`` (needs images of at
+            ``out_channels``. Default :func:`raft_corr_block` (4 levels: needs images of at
             least 128 x 128).
         update_block: ``(hidden, context, corr_features, flow) -> (hidden, delta)`` with
             ``hidden_state_size == hidden_channels``; default :func:`raft_update_block`.
         mask_predictor: hidden ``(B,hidden,h8,w8)`` -> ``(B,9*8*8,h8,w8)`` convex-upsampling
-            logits; default torchvision's ``MaskPredictor`` (3x3 -> 256, ReLU, 1x1, x 0.25).
+            logits; default torchvision's ``MaskPredictor`` (3x3 -> 256 large / 128 small,
+            ReLU, 1x1, x 0.25).
         one_dimensional: stereo as 1-D flow: zero the y of every update, so the head's own
             estimate stays on the epipolar line as the model's does (``StereoGeometry.update``
             zeroes y).
@@ -128,8 +159,9 @@ class CostVolumeHead(nn.Module):
         out_channels: int = 2,
         factor: int = 16,
         scale_values: bool = True,
-        hidden_channels: int = 128,
-        context_channels: int = 128,
+        preset: Preset = "large",
+        hidden_channels: int | None = None,
+        context_channels: int | None = None,
         feature_encoder: nn.Module | None = None,
         corr_block: nn.Module | None = None,
         update_block: nn.Module | None = None,
@@ -145,13 +177,19 @@ class CostVolumeHead(nn.Module):
             )
         if not scale_values:
             raise ValueError("CostVolumeHead updates flow in pixels: scale_values must be True")
+        if preset not in CONTEXT_SPLIT:
+            raise ValueError(f"CostVolumeHead: preset must be one of {sorted(CONTEXT_SPLIT)}, "
+                             f"got {preset!r}")  # fmt: skip
+        default_hidden, default_context = CONTEXT_SPLIT[preset]
+        hidden_channels = default_hidden if hidden_channels is None else hidden_channels
+        context_channels = default_context if context_channels is None else context_channels
         if min(in_channels, hidden_channels, context_channels) < 1:
             raise ValueError(
                 f"CostVolumeHead needs positive channel counts, got {in_channels=}, "
                 f"{hidden_channels=}, {context_channels=}"
             )
         self.feature_encoder = (
-            raft_feature_encoder() if feature_encoder is None else feature_encoder
+            raft_feature_encoder(preset) if feature_encoder is None else feature_encoder
         )
         self.corr_stride = int(getattr(self.feature_encoder, "downsample_factor", 8))
         if factor < self.corr_stride or factor % self.corr_stride:
@@ -159,12 +197,13 @@ class CostVolumeHead(nn.Module):
                 f"CostVolumeHead: factor {factor} must be a multiple of the feature encoder's "
                 f"stride {self.corr_stride}"
             )
-        self.corr_block = CorrBlock(num_levels=4, radius=4) if corr_block is None else corr_block
+        self.corr_block = raft_corr_block(preset) if corr_block is None else corr_block
         if update_block is None:
             update_block = raft_update_block(
                 corr_channels=self.corr_block.out_channels,
                 hidden_channels=hidden_channels,
                 context_channels=context_channels,
+                preset=preset,
             )
         if getattr(update_block, "hidden_state_size", hidden_channels) != hidden_channels:
             raise ValueError(
@@ -173,7 +212,8 @@ class CostVolumeHead(nn.Module):
             )
         self.update_block = update_block
         if mask_predictor is None:
-            mask_predictor = MaskPredictor(in_channels=hidden_channels, hidden_size=256)
+            mask_hidden = 256 if preset == "large" else 128
+            mask_predictor = MaskPredictor(in_channels=hidden_channels, hidden_size=mask_hidden)
         self.mask_predictor = mask_predictor
         # ViT features -> RAFT's context-encoder output (hidden + context). The 1x1 conv runs on
         # the 1/16 grid and its output is then upsampled bilinearly to 1/8: bilinear weights sum
