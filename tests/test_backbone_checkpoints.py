@@ -15,10 +15,17 @@ from geovit.backbones.pos_embed import resample_spatial, sinusoid_table
 
 DIM, DEPTH = 32, 2
 IMAGENET = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
+#: formats whose checkpoints hold a joint (frame x position) table: per-frame encoders
+JOINT = ("videomae", "hf_videomae", "umt", "mvd")
 
 
 def tiny(**kwargs: object) -> VideoViT:
     return VideoViT(embed_dim=DIM, depth=DEPTH, num_heads=2, **kwargs)  # type: ignore[arg-type]
+
+
+def tiny_for(fmt: str, **kwargs: object) -> VideoViT:
+    """The encoder a config builds for ``fmt`` (per-frame tables for joint formats)."""
+    return tiny(pos_embed="per_frame" if fmt in JOINT else "separable", **kwargs)
 
 
 def inner(raw: dict) -> dict[str, Tensor]:
@@ -75,14 +82,11 @@ def block_sources(fmt: str, sd: dict[str, Tensor], i: int) -> dict[str, Tensor]:
     return out
 
 
-def joint_expectation(table: Tensor) -> tuple[Tensor, Tensor]:
-    """Spatial = mean over the 8 slots; temporal[i] = position-mean of (half-i mean - spatial)."""
-    joint = table.double().reshape(8, 196, DIM)
-    spatial = joint.mean(0)
-    temporal = torch.stack(
-        [(joint[:4].mean(0) - spatial).mean(0), (joint[4:].mean(0) - spatial).mean(0)]
-    )
-    return spatial[None].float(), temporal[None].float()
+def per_half_means(table: Tensor, slots: int = 8) -> Tensor:
+    """The paper's rule per position: source = mean of the first half of the slots, target =
+    mean of the second half. ``(2, 196, C)``."""
+    joint = table.double().reshape(slots, 196, DIM)
+    return torch.stack([joint[: slots // 2].mean(0), joint[slots // 2 :].mean(0)]).float()
 
 
 def expected_embeddings(fmt: str, sd: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -108,7 +112,7 @@ def expected_embeddings(fmt: str, sd: dict[str, Tensor]) -> dict[str, Tensor]:
         )
     else:
         table = sd["pos_embed"] if fmt == "mvd" else sinusoid_table(1568, DIM)
-        out["pos_embed_spatial"], out["pos_embed_temporal"] = joint_expectation(table)
+        out["pos_embed_frames"] = per_half_means(table)
     norm = "videomae.layernorm" if fmt == "hf_videomae" else f"{pre}norm"
     out["norm.weight"], out["norm.bias"] = sd[norm + ".weight"], sd[norm + ".bias"]
     mean, std = ((0.45,) * 3, (0.225,) * 3) if fmt == "mae_st" else IMAGENET
@@ -123,7 +127,7 @@ def expected_embeddings(fmt: str, sd: dict[str, Tensor]) -> dict[str, Tensor]:
 @pytest.mark.parametrize("given", ["auto", "explicit"])
 def test_every_encoder_tensor_matches_its_source(fmt: str, given: str, tmp_path: Path) -> None:
     raw = FAKES[fmt]()
-    encoder = tiny()
+    encoder = tiny_for(fmt)
     report = load_pretrained(
         encoder, save(raw, tmp_path), format="auto" if given == "auto" else fmt
     )
@@ -150,7 +154,7 @@ def test_every_encoder_tensor_matches_its_source(fmt: str, given: str, tmp_path:
     ],
 )
 def test_report_names_dropped_source_keys(fmt: str, dropped: set[str], tmp_path: Path) -> None:
-    report = load_pretrained(tiny(), save(FAKES[fmt](), tmp_path))
+    report = load_pretrained(tiny_for(fmt), save(FAKES[fmt](), tmp_path))
     assert dropped <= set(report.dropped)
     assert not any(k.startswith(("blocks.", "encoder.blocks.")) for k in report.dropped)
     assert "format 'auto'" not in report.summary() and f"format {fmt!r}" in report.summary()
@@ -158,7 +162,7 @@ def test_report_names_dropped_source_keys(fmt: str, dropped: set[str], tmp_path:
 
 def test_tubelet_kernel_on_repeated_frame_equals_summed_2d_kernel(tmp_path: Path) -> None:
     raw = FAKES["videomae"]()
-    encoder = tiny()
+    encoder = tiny_for("videomae")
     load_pretrained(encoder, save(raw, tmp_path))
     kernel, bias = (
         raw["model"]["encoder.patch_embed.proj.weight"],
@@ -192,26 +196,28 @@ def test_hf_plain_model_with_fc_norm(tmp_path: Path) -> None:
         raw.pop("layernorm.weight"),
         raw.pop("layernorm.bias"),
     )
-    encoder = tiny()
+    encoder = tiny_for("hf_videomae")
     report = load_pretrained(encoder, save(raw, tmp_path))
     assert report.format == "hf_videomae"
     torch.testing.assert_close(encoder.norm.weight.data, raw["fc_norm.weight"])
     assert any("fc_norm" in n for n in report.notes)
 
 
-def test_mvd_joint_table_decomposes_exactly(tmp_path: Path) -> None:
+def test_mvd_table_also_fits_a_separable_encoder_exactly(tmp_path: Path) -> None:
+    """MVD's temporal and spatial codes use disjoint channels: spatial + temporal is exact."""
     raw = FAKES["mvd"]()
     encoder = tiny()
     report = load_pretrained(encoder, save(raw, tmp_path))
     joint = raw["model"]["pos_embed"].reshape(8, 196, DIM)
     source = encoder.pos_embed_spatial.data[0] + encoder.pos_embed_temporal.data[0, 0]
+    target = encoder.pos_embed_spatial.data[0] + encoder.pos_embed_temporal.data[0, 1]
     torch.testing.assert_close(source, joint[:4].mean(0), rtol=0, atol=1e-6)
-    assert any("exact" in n and "approximate" not in n for n in report.notes)
+    torch.testing.assert_close(target, joint[4:].mean(0), rtol=0, atol=1e-6)
+    assert report.pos_embed_residual is not None and report.pos_embed_residual < 1e-6
 
 
-def test_videomae_sinusoid_decomposition_is_reported_approximate(tmp_path: Path) -> None:
-    report = load_pretrained(tiny(), save(FAKES["videomae"](), tmp_path))
-    assert any("approximate" in n for n in report.notes)
+def test_regenerated_videomae_table_is_reported(tmp_path: Path) -> None:
+    report = load_pretrained(tiny_for("videomae"), save(FAKES["videomae"](), tmp_path))
     assert any("1D sinusoid" in r and "8x14x14 = 1568" in r for r in report.regenerated)
 
 
@@ -222,7 +228,7 @@ def test_layer_scale_is_folded_into_the_preceding_linear(tmp_path: Path) -> None
     for i in range(DEPTH):
         sd[f"encoder.blocks.{i}.gamma_1"] = torch.rand(DIM, generator=gen)
         sd[f"encoder.blocks.{i}.gamma_2"] = torch.rand(DIM, generator=gen)
-    encoder = tiny()
+    encoder = tiny_for("videomae")
     report = load_pretrained(encoder, save(raw, tmp_path))
     block = encoder.blocks[1]
     g1, g2 = sd["encoder.blocks.1.gamma_1"], sd["encoder.blocks.1.gamma_2"]

@@ -26,10 +26,11 @@ def test_convert_writes_a_loadable_state_dict(
         "embed_dim=32, depth=2, num_heads=2, patch_size=16, mlp_ratio=4.0, pretrain_grid=(14, 14)"
         in printed
     )
+    assert "pos_embed='per_frame'" in printed  # UMT's joint table: one table per frame
     state = torch.load(out, weights_only=True)
-    encoder = VideoViT(embed_dim=32, depth=2, num_heads=2)
+    encoder = VideoViT(embed_dim=32, depth=2, num_heads=2, pos_embed="per_frame")
     encoder.load_state_dict(state)  # strict: every key of the encoder, nothing else
-    reference = VideoViT(embed_dim=32, depth=2, num_heads=2)
+    reference = VideoViT(embed_dim=32, depth=2, num_heads=2, pos_embed="per_frame")
     load_pretrained(reference, src, format="umt")
     for key, value in reference.state_dict().items():
         assert torch.equal(state[key], value), key

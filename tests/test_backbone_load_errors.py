@@ -12,8 +12,8 @@ from backbone_fakes import fake_hf_videomae, fake_mae_st, fake_videomae
 from geovit.backbones import CheckpointError, VideoViT, load_pretrained
 
 
-def tiny(depth: int = 2) -> VideoViT:
-    return VideoViT(embed_dim=32, depth=depth, num_heads=2)
+def tiny(depth: int = 2, pos_embed: str = "separable") -> VideoViT:
+    return VideoViT(embed_dim=32, depth=depth, num_heads=2, pos_embed=pos_embed)  # type: ignore[arg-type]
 
 
 def save(obj: object, tmp_path: Path) -> Path:
@@ -109,8 +109,8 @@ def test_missing_final_norm_fails_unless_explicitly_allowed(tmp_path: Path) -> N
     del raw["model"]["encoder.norm.weight"], raw["model"]["encoder.norm.bias"]
     path = save(raw, tmp_path)
     with pytest.raises(CheckpointError, match=r"'norm\.weight' would stay uninitialised"):
-        load_pretrained(tiny(), path)
-    encoder = tiny()
+        load_pretrained(tiny(pos_embed="per_frame"), path)
+    encoder = tiny(pos_embed="per_frame")
     before = encoder.norm.weight.detach().clone()
     report = load_pretrained(encoder, path, allow_missing=["norm.weight", "norm.bias"])
     assert report.missing == ["norm.weight", "norm.bias"]

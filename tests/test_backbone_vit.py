@@ -116,7 +116,10 @@ def test_pos_embed_cache_follows_load_state_dict_and_in_place_updates() -> None:
     with torch.no_grad():
         before = model(a, b)
         new_state = {k: v.clone() for k, v in model.state_dict().items()}
-        new_state["pos_embed_spatial"] += 1.0
+        # Not a constant on every channel: LayerNorm removes that exactly (the output would
+        # differ from `before` by float noise only).
+        gen = torch.Generator().manual_seed(5)
+        new_state["pos_embed_spatial"] += torch.randn(1, 196, 32, generator=gen)
         model.load_state_dict(new_state)
         fresh = tiny().eval()
         fresh.load_state_dict(new_state)

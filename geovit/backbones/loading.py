@@ -1,8 +1,9 @@
 """Load third-party pretrained weights into a :class:`VideoViT`, reporting every key.
 
 ``load_pretrained(encoder, path, format="auto")`` = read (``weights_only=True``) ->
-unwrap / strip prefixes -> detect format -> pure conversion -> fit to the encoder (resample
-the spatial table to ``encoder.pretrain_grid``, check every key and shape) -> load.
+unwrap / strip prefixes -> detect format -> pure conversion -> fit to the encoder (position
+tables to the encoder's layout and ``pretrain_grid``, class token kept or dropped, every
+key and shape checked) -> load.
 """
 
 from __future__ import annotations
@@ -24,7 +25,12 @@ from geovit.backbones.formats import (
     strip_prefixes,
     unwrap_checkpoint,
 )
-from geovit.backbones.pos_embed import resample_spatial
+from geovit.backbones.pos_embed import (
+    relative_residual,
+    resample_frames,
+    resample_spatial,
+    separable_fit,
+)
 from geovit.backbones.report import CheckpointError, LoadReport
 from geovit.backbones.vit import VideoViT
 
@@ -91,7 +97,7 @@ def convert_checkpoint(
     check_format_name(format)
     original: dict[str, str] = {}
     flat = strip_prefixes(unwrap_checkpoint(state_dict, source=source), origins=original)
-    fmt = detect_format(flat) if format == "auto" else format
+    fmt = detect_format(flat, img_size=img_size) if format == "auto" else format
     if format == "auto":
         logger.info("checkpoint %s: detected format %r", source, fmt)
     converted = convert_state_dict(flat, fmt, frames=frames, img_size=img_size)
@@ -120,7 +126,7 @@ def encoder_kwargs_for(converted: Converted, *, num_heads: int | None = None) ->
                 f"cannot infer num_heads for embed_dim {embed_dim} (known: {HEADS_BY_DIM}); pass it"
             )
         num_heads = HEADS_BY_DIM[embed_dim]
-    return {
+    kwargs: dict[str, object] = {
         "embed_dim": int(embed_dim),
         "depth": depth,
         "num_heads": num_heads,
@@ -128,6 +134,9 @@ def encoder_kwargs_for(converted: Converted, *, num_heads: int | None = None) ->
         "mlp_ratio": sd["blocks.0.mlp.fc1.weight"].shape[0] / embed_dim,
         "pretrain_grid": converted.grid,
     }
+    if "pos_embed_frames" in sd:  # a joint table: held exactly only by per-frame tables
+        kwargs["pos_embed"] = "per_frame"
+    return kwargs
 
 
 def apply_converted(
@@ -135,35 +144,33 @@ def apply_converted(
 ) -> LoadReport:
     """Fit converted weights to ``encoder`` and load them; returns (and logs) the report.
 
-    The spatial table is resampled from the checkpoint grid to ``encoder.pretrain_grid``.
+    Position tables are brought to the encoder's layout (``encoder.pos_embed_layout``:
+    separable tables become per-frame ones exactly; per-frame tables become separable only
+    when that is exact, as for MVD) and resampled from the checkpoint grid to
+    ``encoder.pretrain_grid``. A class token is loaded if the encoder has one, else dropped
+    and reported.
 
     Raises:
         CheckpointError: a converted key has no place in the encoder, a shape differs
-            (message: key, source keys, both shapes), or an encoder key would stay
-            uninitialised and is not in ``allow_missing``.
+            (message: key, source keys, both shapes), an encoder key would stay
+            uninitialised and is not in ``allow_missing``, or per-frame tables would be
+            fitted lossily into a separable encoder.
     """
     report = converted.report
     weights = dict(converted.state_dict)
-    if converted.grid != encoder.pretrain_grid:
-        old = weights["pos_embed_spatial"]
-        weights["pos_embed_spatial"] = resample_spatial(old, converted.grid, encoder.pretrain_grid)
-        how = f"bicubic {converted.grid} -> {encoder.pretrain_grid}"
-        report.resized.append(
-            ("pos_embed_spatial", tuple(old.shape), tuple(weights["pos_embed_spatial"].shape), how)
-        )
     target = encoder.state_dict()
-    for key, value in weights.items():
-        origin = converted.origin.get(key) or [key]
-        if key not in target:
-            raise CheckpointError(
-                f"checkpoint key {origin[0]!r} -> {key!r} has no place in the encoder "
-                f"(encoder depth {encoder.depth}, shape {list(value.shape)})"
-            )
-        if tuple(value.shape) != tuple(target[key].shape):
-            raise CheckpointError(
-                f"{key!r} (from {', '.join(origin)}): checkpoint shape {list(value.shape)} vs "
-                f"encoder shape {list(target[key].shape)}"
-            )
+    # Size mismatches first: they say more than a position-table layout mismatch would.
+    _check_shapes(
+        encoder,
+        target,
+        converted,
+        {k: v for k, v in weights.items() if not k.startswith(("pos_embed", "cls_token"))},
+    )
+    origin = {k: list(v) for k, v in converted.origin.items()}
+    _fit_class_token(encoder, weights, origin, report)
+    _fit_position_tables(encoder, converted.grid, weights, origin, report)
+    converted.origin = origin
+    _check_shapes(encoder, target, converted, weights)
     allowed = set(allow_missing)
     missing = [k for k in target if k not in weights]
     refused = [k for k in missing if k not in allowed]
@@ -185,6 +192,109 @@ def apply_converted(
     )  # fmt: skip
     logger.debug("%s", report.summary())
     return report
+
+
+def _check_shapes(
+    encoder: VideoViT, target: dict[str, Tensor], converted: Converted, weights: dict[str, Tensor]
+) -> None:
+    """Every converted key has a place in the encoder, with the same shape."""
+    for key, value in weights.items():
+        origin = converted.origin.get(key) or [key]
+        if key not in target:
+            raise CheckpointError(
+                f"checkpoint key {origin[0]!r} -> {key!r} has no place in the encoder "
+                f"(encoder depth {encoder.depth}, shape {list(value.shape)})"
+            )
+        if tuple(value.shape) != tuple(target[key].shape):
+            raise CheckpointError(
+                f"{key!r} (from {', '.join(origin)}): checkpoint shape {list(value.shape)} vs "
+                f"encoder shape {list(target[key].shape)}"
+            )
+
+
+def _fit_class_token(
+    encoder: VideoViT,
+    weights: dict[str, Tensor],
+    origin: dict[str, list[str]],
+    report: LoadReport,
+) -> None:
+    """Keep the checkpoint's class token if the encoder has one; else drop and report it."""
+    if "cls_token" not in weights:
+        return
+    if encoder.cls_token is not None:
+        sources = origin.get("cls_token", ["cls_token"])
+        if len(sources) > 1:
+            report.notes.append(f"cls_token = {' + '.join(sources)} (position folded in)")
+        return
+    del weights["cls_token"]
+    sources = origin.pop("cls_token", ["cls_token"])
+    still_used = {s for key, names in origin.items() for s in names}
+    gone = [s for s in sources if s not in still_used]
+    report.used = [k for k in report.used if k not in gone]
+    report.dropped += gone
+    report.notes.append(
+        f"class token ({' + '.join(sources)}) dropped: the encoder is built with "
+        "cls_token=False (the default, see VideoViT)"
+    )
+
+
+def _fit_position_tables(
+    encoder: VideoViT,
+    grid: tuple[int, int],
+    weights: dict[str, Tensor],
+    origin: dict[str, list[str]],
+    report: LoadReport,
+) -> None:
+    """Bring the converted position tables to the encoder's layout and grid.
+
+    Also records ``report.pos_embed_residual``: the per-frame tables the encoder ends up
+    adding (at the checkpoint grid) against the converted ones (the paper's rule).
+    """
+    separable = "pos_embed_spatial" in weights
+    if separable:
+        reference = weights["pos_embed_spatial"] + weights["pos_embed_temporal"].transpose(0, 1)
+    else:
+        reference = weights["pos_embed_frames"]  # (2, hw, C)
+    sources = [s for key in ("pos_embed_spatial", "pos_embed_temporal", "pos_embed_frames")
+               for s in origin.pop(key, [])]  # fmt: skip
+    sources = list(dict.fromkeys(sources))
+    if encoder.pos_embed_layout == "per_frame":
+        for key in ("pos_embed_spatial", "pos_embed_temporal"):
+            weights.pop(key, None)
+        weights["pos_embed_frames"], origin["pos_embed_frames"] = reference, sources
+        if separable:
+            report.resized.append(
+                ("pos_embed_spatial + pos_embed_temporal", (1, *reference.shape[1:]),
+                 tuple(reference.shape), "one spatial table per frame: spatial + temporal[i]")
+            )  # fmt: skip
+        held = reference
+    else:
+        if not separable:
+            spatial, temporal, residual = separable_fit(weights.pop("pos_embed_frames"))
+            if residual > 1e-6:
+                raise CheckpointError(
+                    f"the {report.format!r} checkpoint gives each frame its own spatial "
+                    "position table (the paper's per-half means of a joint table), which a "
+                    "separable encoder can hold only approximately (least-squares relative "
+                    f"residual {residual:.3f}); build the encoder with pos_embed='per_frame' "
+                    "(the encoder's init_args in a config)"
+                )
+            weights["pos_embed_spatial"], weights["pos_embed_temporal"] = spatial, temporal
+            report.resized.append(
+                ("pos_embed_frames", tuple(reference.shape), tuple(spatial.shape),
+                 f"spatial + temporal split (exact, residual {residual:.2g})")
+            )  # fmt: skip
+        origin["pos_embed_spatial"] = origin["pos_embed_temporal"] = sources
+        held = weights["pos_embed_spatial"] + weights["pos_embed_temporal"].transpose(0, 1)
+    report.pos_embed_residual = relative_residual(held, reference)
+    if grid == encoder.pretrain_grid:
+        return
+    key = "pos_embed_frames" if encoder.pos_embed_layout == "per_frame" else "pos_embed_spatial"
+    old = weights[key]
+    resample = resample_frames if key == "pos_embed_frames" else resample_spatial
+    weights[key] = resample(old, grid, encoder.pretrain_grid)
+    how = f"bicubic {grid} -> {encoder.pretrain_grid}"
+    report.resized.append((key, tuple(old.shape), tuple(weights[key].shape), how))
 
 
 def load_pretrained(

@@ -4,27 +4,46 @@ Conventions: a *spatial* table is ``(1, h*w, C)`` in row-major ``(h, w)`` order;
 *temporal* table is ``(1, T, C)``; a *joint* table is ``(1, T*h*w, C)`` in ``(t, h, w)``
 order (``t`` slowest), which is how VideoMAE-style encoders flatten a ``Conv3d`` output.
 
+A *pair of frame tables* is ``(2, h*w, C)``: the whole position embedding the source
+(index 0) and the target frame (index 1) receive.
+
 The paper's adaptation (section "Pretrained Video Foundation Models"): interpolate the
 spatial table to the current grid; split the ``T`` temporal slots into halves and average
-each half, giving the source (first half) and target (second half) embeddings.
+each half, giving the source (first half) and target (second half) embeddings. For a joint
+table the same rule, applied per position, gives the pair of frame tables
+(:func:`frame_tables_from_joint`); for separable tables it gives spatial + temporal halves.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
 from timm.layers import resample_abs_pos_embed
 from torch import Tensor
 
 __all__ = [
+    "FixedTable",
     "decompose_joint_table",
+    "frame_tables_from_joint",
+    "identify_fixed_table",
     "mvd_sincos_table",
+    "relative_residual",
+    "resample_frames",
     "resample_spatial",
+    "separable_fit",
     "sincos_1d",
     "sinusoid_table",
     "temporal_halves",
 ]
+
+#: the fixed position tables that checkpoints regenerate (or store) by formula
+FixedTable = Literal["sinusoid", "mvd_sincos"]
+FIXED_TABLE_NAMES: dict[str, str] = {
+    "sinusoid": "1D sinusoid over flattened (t,h,w) positions (VideoMAE, UMT, HF VideoMAE)",
+    "mvd_sincos": "MVD 3D sin-cos (D/4 temporal, 3D/4 spatial channels)",
+}
 
 
 def sinusoid_table(num_positions: int, dim: int) -> Tensor:
@@ -139,31 +158,39 @@ def temporal_halves(table: Tensor) -> Tensor:
     return torch.stack([table[:, :half].mean(1), table[:, half:].mean(1)], dim=1)
 
 
-def decompose_joint_table(table: Tensor, t: int) -> tuple[Tensor, Tensor, float]:
-    """Split a joint ``(t, h, w)`` table into the spatial + temporal form the encoder uses.
-
-    The paper adds one spatial table and one temporal vector per frame. For a joint table
-    ``J`` (VideoMAE's 1D sinusoid over flattened positions, MVD's 3D sin-cos) the two-frame
-    analogue of "average each temporal half" is a per-position pair of tables
-    ``H_i(p) = mean over the slots of half i of J[slot, p]``. We keep the paper's
-    parameterisation and take its least-squares fit, with the gauge fixed by
-    ``temporal[0] + temporal[1] = 0``:
-
-    - ``spatial(p) = (H_0(p) + H_1(p)) / 2`` (= the mean of ``J`` over all slots),
-    - ``temporal[i] = mean over p of (H_i(p) - spatial(p))``.
-
-    This is the orthogonal projection of ``(H_0, H_1)`` onto tables of the form
-    ``S(p) + tau_i``: exact whenever ``J`` is additively separable (MVD's table, whose
-    temporal and spatial codes use disjoint channels, or any ``S(p) + T(t)``), approximate for
-    VideoMAE's 1D sinusoid, where position and frame are entangled. The returned residual
-    ``||S + tau_i - H_i|| / ||H_i||`` (Frobenius, over both halves) says how approximate.
+def resample_frames(tables: Tensor, old_grid: tuple[int, int], new_grid: tuple[int, int]) -> Tensor:
+    """:func:`resample_spatial` applied to each of ``F`` stacked spatial tables.
 
     Args:
-        table: ``(1, t*h*w, C)``.
+        tables: ``(F, old_h*old_w, C)`` (for example a pair of frame tables, ``F = 2``).
+
+    Returns:
+        ``(F, new_h*new_w, C)``; each table is resampled exactly as :func:`resample_spatial`
+        would resample it alone (interpolation is per channel, so the tables are stacked
+        along channels and resampled in one call).
+    """
+    if tables.ndim != 3:
+        raise ValueError(f"expected (F, h*w, C) tables, got shape {tuple(tables.shape)}")
+    count, n, dim = tables.shape
+    stacked = tables.permute(1, 0, 2).reshape(1, n, count * dim)  # (1, hw, F*C)
+    out = resample_spatial(stacked, old_grid, new_grid)  # (1, hw', F*C)
+    return out.reshape(-1, count, dim).permute(1, 0, 2)  # (F, hw', C)
+
+
+def frame_tables_from_joint(table: Tensor, t: int) -> Tensor:
+    """The paper's per-half rule on a joint table: one spatial table per frame.
+
+    ``frames[0](p)`` = mean of ``J[slot, p]`` over slots ``0..t/2-1`` (source),
+    ``frames[1](p)`` = mean over slots ``t/2..t-1`` (target), for every position ``p``.
+    Nothing is approximated: these are exactly the embeddings the two frames would get by
+    averaging each half of the pretraining clip's position codes.
+
+    Args:
+        table: ``(1, t*h*w, C)`` in ``(t, h, w)`` order.
         t: number of temporal slots (even).
 
     Returns:
-        ``spatial (1, h*w, C)``, ``temporal (1, 2, C)`` (float32) and the relative residual.
+        ``(2, h*w, C)`` float32 (means computed in float64).
     """
     if table.ndim != 3 or table.shape[0] != 1 or t < 2 or t % 2 or table.shape[1] % t:
         raise ValueError(
@@ -171,12 +198,80 @@ def decompose_joint_table(table: Tensor, t: int) -> tuple[Tensor, Tensor, float]
             "(need (1, T*h*w, C) with T even)"
         )
     joint = table[0].to(torch.float64).reshape(t, table.shape[1] // t, table.shape[2])  # (T, hw, C)
-    halves = torch.stack([joint[: t // 2].mean(0), joint[t // 2 :].mean(0)])  # (2, hw, C)
-    spatial = halves.mean(0)  # (hw, C)
-    temporal = (halves - spatial).mean(1)  # (2, C)
-    fitted = spatial[None] + temporal[:, None]  # (2, hw, C)
-    norm = torch.linalg.vector_norm(halves)
-    residual = float(torch.linalg.vector_norm(fitted - halves) / norm) if norm > 0 else 0.0
-    if math.isnan(residual):
+    if torch.isnan(joint).any():
         raise ValueError("joint position table contains NaN")
+    halves = torch.stack([joint[: t // 2].mean(0), joint[t // 2 :].mean(0)])  # (2, hw, C)
+    return halves.to(torch.float32)
+
+
+def relative_residual(approx: Tensor, exact: Tensor) -> float:
+    """``||approx - exact|| / ||exact||`` (Frobenius, float64); 0 when both are zero."""
+    exact64 = exact.to(torch.float64)
+    norm = torch.linalg.vector_norm(exact64)
+    diff = torch.linalg.vector_norm(approx.to(torch.float64) - exact64)
+    if norm == 0:
+        return 0.0 if diff == 0 else math.inf
+    return float(diff / norm)
+
+
+def separable_fit(frames: Tensor) -> tuple[Tensor, Tensor, float]:
+    """Least-squares fit of a pair of frame tables by one spatial table + two temporal vectors.
+
+    For an encoder built with separable position embeddings (``pos_embed="separable"``)
+    that loads a checkpoint whose two frames have their own spatial tables. With the gauge
+    ``temporal[0] + temporal[1] = 0``:
+
+    - ``spatial(p) = (frames[0](p) + frames[1](p)) / 2``,
+    - ``temporal[i] = mean over p of (frames[i](p) - spatial(p))``.
+
+    This is the orthogonal projection onto tables of the form ``S(p) + tau_i``: exact when
+    the pair differs by a constant vector (MAE_st, MVD's channel-separated table), lossy
+    otherwise (VideoMAE's 1D sinusoid: relative residual 0.336 at width 1024).
+
+    Args:
+        frames: ``(2, h*w, C)``.
+
+    Returns:
+        ``spatial (1, h*w, C)``, ``temporal (1, 2, C)`` (float32) and the relative residual
+        ``||S + tau_i - frames_i|| / ||frames||``.
+    """
+    if frames.ndim != 3 or frames.shape[0] != 2:
+        raise ValueError(f"expected a (2, h*w, C) pair of frame tables, got {tuple(frames.shape)}")
+    pair = frames.to(torch.float64)
+    spatial = pair.mean(0)  # (hw, C)
+    temporal = (pair - spatial).mean(1)  # (2, C)
+    fitted = spatial[None] + temporal[:, None]  # (2, hw, C)
+    residual = relative_residual(fitted, pair)
     return spatial[None].to(torch.float32), temporal[None].to(torch.float32), residual
+
+
+def decompose_joint_table(table: Tensor, t: int) -> tuple[Tensor, Tensor, float]:
+    """:func:`separable_fit` of :func:`frame_tables_from_joint` (``t`` slots, ``t`` even)."""
+    return separable_fit(frame_tables_from_joint(table, t))
+
+
+def identify_fixed_table(
+    table: Tensor, *, slots: int, grid: tuple[int, int], atol: float = 1e-4
+) -> FixedTable | None:
+    """Which fixed formula a stored joint table equals, if any.
+
+    Args:
+        table: ``(1, slots*h*w, C)``.
+        slots, grid: the layout to regenerate the candidates at.
+        atol: absolute tolerance (stored tables are float32 copies of float64 formulas).
+
+    Returns:
+        ``"sinusoid"`` (:func:`sinusoid_table`), ``"mvd_sincos"`` (:func:`mvd_sincos_table`)
+        or None (a learned or fine-tuned table).
+    """
+    if table.ndim != 3 or table.shape[1] != slots * grid[0] * grid[1]:
+        return None
+    n, dim = table.shape[1], table.shape[2]
+    candidates: dict[FixedTable, Tensor] = {"sinusoid": sinusoid_table(n, dim)}
+    if dim % 16 == 0:
+        candidates["mvd_sincos"] = mvd_sincos_table(slots, grid[0], grid[1], dim)
+    stored = table.to(torch.float32)
+    for name, formula in candidates.items():
+        if torch.allclose(stored, formula, rtol=0.0, atol=atol):
+            return name
+    return None

@@ -27,6 +27,10 @@ class LoadReport:
         dropped: source keys that are not part of the encoder (decoders, heads, cls, masks).
         missing: encoder keys left at their initial values (only those explicitly allowed).
         notes: anything else a user should know (approximations, zero biases, ...).
+        pos_embed_residual: relative (Frobenius) difference between the position tables the
+            encoder adds to each frame, at the checkpoint's grid, and the paper's rule applied
+            to the checkpoint (the per-half means of its temporal slots, or of its joint
+            table); 0 = exact. None until the weights are fitted to an encoder.
     """
 
     format: str
@@ -38,6 +42,7 @@ class LoadReport:
     dropped: list[str] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    pos_embed_residual: float | None = None
 
     def summary(self) -> str:
         """Multi-line human-readable summary; block indices are folded into ranges."""
@@ -50,6 +55,12 @@ class LoadReport:
         lines += [f"    {r}" for r in self.regenerated]
         lines.append(f"  dropped ({len(self.dropped)}): " + ", ".join(summarise_keys(self.dropped)))
         lines.append(f"  missing ({len(self.missing)}): " + ", ".join(summarise_keys(self.missing)))
+        if self.pos_embed_residual is not None:
+            r = self.pos_embed_residual
+            lines.append(
+                f"  position tables: residual {r:.3g} vs the paper's per-half means "
+                f"({'exact' if r <= 1e-6 else 'approximate'})"
+            )
         lines.append(f"  notes ({len(self.notes)}):")
         lines += [f"    {n}" for n in self.notes]
         return "\n".join(lines)

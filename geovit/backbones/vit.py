@@ -4,6 +4,13 @@ Tokens follow the paper: each frame is patchified by a 2D patch embedding (for v
 checkpoints the tubelet kernel summed over time), gets the spatial position embedding
 resampled to its grid plus a temporal embedding (source = index 0, target = index 1), and
 both frames' ``2*h*w`` tokens attend jointly. Only the source-frame tokens are returned.
+
+Two position-embedding layouts (``pos_embed``): ``"separable"`` (one spatial table plus one
+temporal vector per frame, as the paper draws it and MAE_st stores it) and ``"per_frame"``
+(one spatial table per frame, for checkpoints whose table is joint over frame and position:
+the paper's per-half means of such a table are two spatial tables that do not differ by a
+constant, so a separable encoder could hold them only approximately). An optional class
+token (``cls_token``) attends with the patch tokens and is dropped from the output.
 """
 
 from __future__ import annotations
@@ -18,11 +25,12 @@ from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
 from geovit.backbones.formats.common import IMAGENET_MEAN, IMAGENET_STD
-from geovit.backbones.pos_embed import resample_spatial
+from geovit.backbones.pos_embed import resample_frames
 
 __all__ = ["PRESETS", "VideoViT", "vit_base", "vit_huge", "vit_large", "vit_small"]
 
 PresetName = Literal["small", "base", "large", "huge"]
+PosEmbedLayout = Literal["separable", "per_frame"]
 # (embed_dim, depth, num_heads) of the ViT sizes the paper uses, all at patch 16.
 PRESETS: dict[str, tuple[int, int, int]] = {
     "small": (384, 12, 6),
@@ -47,10 +55,25 @@ class VideoViT(nn.Module):
         norm_eps: LayerNorm epsilon (1e-6 in all supported checkpoints).
         pixel_mean, pixel_std: RGB normalisation applied to [0, 1] inputs (buffers; the
             loader overwrites them with the checkpoint format's statistics).
+        pos_embed: ``"separable"`` (default): ``pos_embed_spatial`` + ``pos_embed_temporal``,
+            the paper's form and MAE_st's / image MAE's; ``"per_frame"``: one spatial table
+            per frame (``pos_embed_frames``), which holds the paper's per-half means of a
+            joint (frame x position) table exactly: use it for VideoMAE, UMT, HF VideoMAE and
+            MVD checkpoints (the loader refuses a lossy fit into a separable encoder).
+        cls_token: prepend a learned class token (position embedding folded in) that attends
+            with both frames' patch tokens and is dropped from every output. Default False:
+            the paper's tokens are patch + spatial + temporal embeddings only, and VideoMAE,
+            UMT, HF VideoMAE and most MVD files have no class token. True keeps MAE_st's (and
+            image MAE's) pretraining context, where the token was present in every forward
+            pass (ablation: ``configs/ablations/cls_token.yaml``).
 
     Attributes:
-        pos_embed_spatial: ``(1, h0*w0, C)`` parameter at ``pretrain_grid``.
-        pos_embed_temporal: ``(1, 2, C)`` parameter: source, target.
+        pos_embed_spatial: ``(1, h0*w0, C)`` parameter at ``pretrain_grid`` (separable).
+        pos_embed_temporal: ``(1, 2, C)`` parameter: source, target (separable).
+        pos_embed_frames: ``(2, h0*w0, C)`` parameter: source, target tables (per_frame).
+        cls_token: ``(1, 1, C)`` parameter, or None.
+        pos_embed_layout: the ``pos_embed`` argument.
+        num_prefix_tokens: 1 with a class token, else 0.
     """
 
     def __init__(
@@ -68,6 +91,8 @@ class VideoViT(nn.Module):
         norm_eps: float = 1e-6,
         pixel_mean: tuple[float, float, float] = IMAGENET_MEAN,
         pixel_std: tuple[float, float, float] = IMAGENET_STD,
+        pos_embed: PosEmbedLayout = "separable",
+        cls_token: bool = False,
     ) -> None:
         super().__init__()
         if embed_dim % num_heads:
@@ -78,6 +103,8 @@ class VideoViT(nn.Module):
             )
         if not 0.0 <= drop_path_rate < 1.0:
             raise ValueError(f"drop_path_rate must be in [0, 1), got {drop_path_rate}")
+        if pos_embed not in ("separable", "per_frame"):
+            raise ValueError(f"pos_embed must be 'separable' or 'per_frame', got {pos_embed!r}")
         self.embed_dim, self.depth, self.num_heads = embed_dim, depth, num_heads
         self.patch_size = patch_size
         self.pretrain_grid = (int(pretrain_grid[0]), int(pretrain_grid[1]))
@@ -85,8 +112,14 @@ class VideoViT(nn.Module):
 
         self.patch_embed = nn.Conv2d(3, embed_dim, kernel_size=patch_size, stride=patch_size)
         h0, w0 = self.pretrain_grid
-        self.pos_embed_spatial = nn.Parameter(torch.zeros(1, h0 * w0, embed_dim))
-        self.pos_embed_temporal = nn.Parameter(torch.zeros(1, 2, embed_dim))
+        self.pos_embed_layout = pos_embed
+        if pos_embed == "separable":
+            self.pos_embed_spatial = nn.Parameter(torch.zeros(1, h0 * w0, embed_dim))
+            self.pos_embed_temporal = nn.Parameter(torch.zeros(1, 2, embed_dim))
+        else:
+            self.pos_embed_frames = nn.Parameter(torch.zeros(2, h0 * w0, embed_dim))
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, embed_dim)) if cls_token else None
+        self.num_prefix_tokens = int(cls_token)
         norm_layer = partial(nn.LayerNorm, eps=norm_eps)
         # Stochastic depth grows linearly to drop_path_rate (plain floats: works on "meta").
         rates = [drop_path_rate * i / max(depth - 1, 1) for i in range(depth)]
@@ -119,6 +152,8 @@ class VideoViT(nn.Module):
         drop_path_rate: float = 0.0,
         grad_checkpointing: bool = False,
         freeze: bool = False,
+        pos_embed: PosEmbedLayout = "separable",
+        cls_token: bool = False,
     ) -> VideoViT:
         """A ViT-S/B/L/H at patch 16 (see :data:`PRESETS`)."""
         if name not in PRESETS:
@@ -133,11 +168,15 @@ class VideoViT(nn.Module):
             drop_path_rate=drop_path_rate,
             grad_checkpointing=grad_checkpointing,
             freeze=freeze,
+            pos_embed=pos_embed,
+            cls_token=cls_token,
         )
 
     def _init_weights(self) -> None:
-        nn.init.trunc_normal_(self.pos_embed_spatial, std=0.02)
-        nn.init.trunc_normal_(self.pos_embed_temporal, std=0.02)
+        for name in ("pos_embed_spatial", "pos_embed_temporal", "pos_embed_frames", "cls_token"):
+            table = getattr(self, name, None)
+            if table is not None:
+                nn.init.trunc_normal_(table, std=0.02)
         weight = self.patch_embed.weight
         nn.init.xavier_uniform_(weight.view(weight.shape[0], -1))
         for module in self.blocks.modules():
@@ -149,8 +188,21 @@ class VideoViT(nn.Module):
         self.grad_checkpointing = enable
 
     # --- position embeddings -------------------------------------------------------------
+    def frame_pos_embed(self, h: int, w: int) -> Tensor:
+        """The whole position embedding of each frame on an ``h x w`` grid: ``(2, h*w, C)``.
+
+        Index 0 = source, 1 = target. Separable: resampled spatial table + each frame's
+        temporal vector; per_frame: each frame's resampled table.
+        """
+        spatial = self.spatial_pos_embed(h, w)  # (1 or 2, h*w, C)
+        if self.pos_embed_layout == "separable":
+            return spatial + self.pos_embed_temporal.transpose(0, 1)  # (2, h*w, C)
+        return spatial
+
     def spatial_pos_embed(self, h: int, w: int) -> Tensor:
-        """The spatial table resampled to an ``h x w`` patch grid: ``(1, h*w, C)``.
+        """The spatial table(s) resampled to an ``h x w`` patch grid.
+
+        Returns ``(1, h*w, C)`` (separable) or ``(2, h*w, C)`` (per_frame: one per frame).
 
         Results are cached only when no gradient can flow into the parameter (frozen or
         under ``no_grad``/``inference_mode``), keyed on the parameter's storage, dtype,
@@ -158,11 +210,15 @@ class VideoViT(nn.Module):
         invalidate it. (Edits through ``.data`` bypass the version counter: call
         :meth:`clear_pos_embed_cache` after those.)
         """
-        table = self.pos_embed_spatial
+        table = (
+            self.pos_embed_spatial
+            if self.pos_embed_layout == "separable"
+            else self.pos_embed_frames
+        )
         if (h, w) == self.pretrain_grid:
             return table
         if torch.is_grad_enabled() and table.requires_grad:
-            return resample_spatial(table, self.pretrain_grid, (h, w))
+            return resample_frames(table, self.pretrain_grid, (h, w))
         key = (
             table.data_ptr(),
             table._version,
@@ -173,7 +229,7 @@ class VideoViT(nn.Module):
         hit = self._pos_cache.get((h, w))
         if hit is not None and hit[0] == key:
             return hit[1]
-        resampled = resample_spatial(table.detach(), self.pretrain_grid, (h, w))
+        resampled = resample_frames(table.detach(), self.pretrain_grid, (h, w))
         if len(self._pos_cache) >= 16:  # bounded: training at many crop sizes
             self._pos_cache.clear()
         self._pos_cache[(h, w)] = (key, resampled)
@@ -202,7 +258,8 @@ class VideoViT(nn.Module):
             )
 
     def _tokens(self, image1: Tensor, image2: Tensor) -> tuple[Tensor, int, int]:
-        """Embedded tokens of both frames: ``(B, 2*h*w, C)`` (source first) and the grid."""
+        """Embedded tokens ``(B, P + 2*h*w, C)`` and the grid: the ``P`` prefix (class)
+        tokens, then the source frame's, then the target frame's."""
         self._check_inputs(image1, image2)
         batch = image1.shape[0]
         x = torch.cat([image1, image2], dim=0)  # (2B, 3, H, W)
@@ -210,11 +267,11 @@ class VideoViT(nn.Module):
         x = self.patch_embed(x)  # (2B, C, h, w)
         h, w = x.shape[-2:]
         x = x.flatten(2).transpose(1, 2)  # (2B, h*w, C)
-        x = x + self.spatial_pos_embed(h, w).to(x.dtype)
-        temporal = self.pos_embed_temporal.to(x.dtype)  # (1, 2, C)
-        source = x[:batch] + temporal[:, 0:1]
-        target = x[batch:] + temporal[:, 1:2]
-        return torch.cat([source, target], dim=1), h, w  # (B, 2*h*w, C)
+        pos = self.frame_pos_embed(h, w).to(x.dtype)  # (2, h*w, C)
+        tokens = [x[:batch] + pos[0], x[batch:] + pos[1]]  # source, target: (B, h*w, C)
+        if self.cls_token is not None:
+            tokens.insert(0, self.cls_token.to(x.dtype).expand(batch, -1, -1))  # (B, 1, C)
+        return torch.cat(tokens, dim=1), h, w  # (B, P + 2*h*w, C)
 
     def _resolve_indices(self, indices: int | Sequence[int] | None) -> list[int]:
         if indices is None:
@@ -244,20 +301,22 @@ class VideoViT(nn.Module):
                 block indices (negative allowed). Returned in increasing block order.
 
         Returns:
-            One ``(B, C, H/p, W/p)`` tensor per selected block, source tokens only. The
+            One ``(B, C, H/p, W/p)`` tensor per selected block, source tokens only (no class
+            token). The
             final norm is applied to the output of the last block (so selecting it gives
             exactly :meth:`forward`); earlier outputs are raw. Blocks after the last
             selected index are not run.
         """
         wanted = self._resolve_indices(indices)
         x, h, w = self._tokens(image1, image2)
-        batch, hw = x.shape[0], h * w
+        batch, start = x.shape[0], self.num_prefix_tokens
+        source = slice(start, start + h * w)  # the source frame's tokens
         outputs = []
         use_ckpt = self.grad_checkpointing and torch.is_grad_enabled()
         for i, block in enumerate(self.blocks[: wanted[-1] + 1]):
             x = checkpoint(block, x, use_reentrant=False) if use_ckpt else block(x)
             if i in wanted:
-                y = self.norm(x[:, :hw]) if i == self.depth - 1 else x[:, :hw]  # (B, h*w, C)
+                y = self.norm(x[:, source]) if i == self.depth - 1 else x[:, source]  # (B, hw, C)
                 outputs.append(y.transpose(1, 2).reshape(batch, self.embed_dim, h, w))
         return outputs
 
@@ -278,6 +337,8 @@ def _factory(name: PresetName, doc: str):  # noqa: ANN202 - returns a typed fact
         drop_path_rate: float = 0.0,
         grad_checkpointing: bool = False,
         freeze: bool = False,
+        pos_embed: PosEmbedLayout = "separable",
+        cls_token: bool = False,
     ) -> VideoViT:
         return VideoViT.preset(
             name,
@@ -285,6 +346,8 @@ def _factory(name: PresetName, doc: str):  # noqa: ANN202 - returns a typed fact
             drop_path_rate=drop_path_rate,
             grad_checkpointing=grad_checkpointing,
             freeze=freeze,
+            pos_embed=pos_embed,
+            cls_token=cls_token,
         )
 
     make.__name__ = make.__qualname__ = f"vit_{name}"

@@ -18,7 +18,13 @@ from geovit.backbones.formats.common import Converted, strip_prefixes, unwrap_ch
 from geovit.backbones.formats.hf_videomae import convert_hf_videomae
 from geovit.backbones.formats.mae import convert_mae
 from geovit.backbones.formats.mae_st import convert_mae_st
-from geovit.backbones.formats.videomae import convert_mvd, convert_umt, convert_videomae
+from geovit.backbones.formats.videomae import (
+    convert_mvd,
+    convert_umt,
+    convert_videomae,
+    stored_layout,
+)
+from geovit.backbones.pos_embed import identify_fixed_table
 from geovit.backbones.report import CheckpointError
 
 __all__ = [
@@ -59,14 +65,20 @@ def check_format_name(fmt: str) -> None:
         )
 
 
-def detect_format(state_dict: Mapping[str, Tensor]) -> str:
-    """Guess the format of a prefix-stripped state dict from its keys and kernel shape.
+def detect_format(state_dict: Mapping[str, Tensor], *, img_size: int = 224) -> str:
+    """Guess the format of a prefix-stripped state dict from its keys, kernel and table.
 
     Rules, in order: separable ``pos_embed_spatial``/``pos_embed_temporal`` -> mae_st; HF
     ``embeddings.patch_embeddings`` / ``layer.N.attention`` keys -> hf_videomae; a 4D
-    ``patch_embed.proj.weight`` -> mae; a 3D kernel with tubelet 1 -> umt; a 3D kernel with
-    a stored ``pos_embed`` -> mvd; any other 3D kernel -> videomae. (An MVD file without its
-    stored table is indistinguishable from VideoMAE: pass ``format="mvd"``.)
+    ``patch_embed.proj.weight`` -> mae. For a 3D (tubelet) kernel: a stored ``pos_embed``
+    equal to MVD's 3D sin-cos table (at the grid ``img_size`` gives) -> mvd, any other stored
+    table -> umt for tubelet 1, videomae otherwise; without a stored table: tubelet 1 -> umt,
+    VideoMAE's pretraining decoder keys -> videomae, MVD's feature decoders -> mvd.
+
+    Raises:
+        CheckpointError: no patch embedding, or a tubelet-2 file without a stored table or
+            decoder keys (a fine-tuned VideoMAE and a fine-tuned MVD file have the same keys
+            but different fixed tables): the message names both formats and the option.
     """
     keys = set(state_dict)
     if {"pos_embed_spatial", "pos_embed_temporal"} & keys:
@@ -81,11 +93,37 @@ def detect_format(state_dict: Mapping[str, Tensor]) -> str:
         )
     if kernel.ndim == 4:
         return "mae"
-    if kernel.ndim == 5 and kernel.shape[2] == 1:
+    tubelet, patch = kernel.shape[2], kernel.shape[-1]
+    table = state_dict.get("pos_embed")
+    if table is not None:
+        return (
+            "mvd"
+            if _is_mvd_table(table, side=img_size // patch)
+            else ("umt" if tubelet == 1 else "videomae")
+        )
+    if tubelet == 1:
         return "umt"
-    if "pos_embed" in keys:
+    if "encoder_to_decoder.weight" in keys or any(k.startswith("decoder.") for k in keys):
+        return "videomae"
+    if any(k.startswith(("decoder_img.", "decoder_vid.")) for k in keys):
         return "mvd"
-    return "videomae"
+    raise CheckpointError(
+        "cannot tell 'videomae' from 'mvd': the checkpoint has a tubelet-2 kernel, no stored "
+        "'pos_embed' and no pretraining decoder, as in fine-tuned VideoMAE / InternVideo and "
+        "fine-tuned MVD files, which have the same keys but different fixed position tables "
+        "(VideoMAE: 1D sinusoid, MVD: 3D sin-cos); pass format='videomae' or format='mvd' "
+        "(pretrained_format in a config, --format for geovit convert-checkpoint)"
+    )
+
+
+def _is_mvd_table(table: Tensor, *, side: int) -> bool:
+    """Whether a stored ``pos_embed`` is MVD's fixed 3D sin-cos table on ``side x side``."""
+    if table.ndim != 3 or side < 1:
+        return False
+    _, joint, slots = stored_layout(table, side)
+    return slots is not None and (
+        identify_fixed_table(joint, slots=slots, grid=(side, side)) == "mvd_sincos"
+    )
 
 
 def convert_state_dict(

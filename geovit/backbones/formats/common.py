@@ -6,9 +6,15 @@ Every converter maps a third-party state dict onto the *canonical* key space of
     patch_embed.{weight,bias}            Conv2d (C, 3, p, p)
     pos_embed_spatial                    (1, h0*w0, C) at the checkpoint's pretraining grid
     pos_embed_temporal                   (1, 2, C): source, target
+      or, for joint (frame x position) tables:
+    pos_embed_frames                     (2, h0*w0, C): source, target spatial tables
+    cls_token                            (1, 1, C), its position embedding folded in (optional)
     blocks.N.norm1 / attn.qkv / attn.proj / norm2 / mlp.fc1 / mlp.fc2 . {weight,bias}
     norm.{weight,bias}
     pixel_mean, pixel_std                (1, 3, 1, 1)
+
+Both position layouts are the paper's per-half rule applied to what the file stores;
+:func:`geovit.backbones.loading.apply_converted` fits them to the encoder's layout.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ __all__ = [
     "Converted",
     "TrackedDict",
     "block_indices",
+    "class_token",
     "patch_embed_2d",
     "strip_prefixes",
     "unwrap_checkpoint",
@@ -237,6 +244,29 @@ def final_norm(src: TrackedDict, out: Converted, candidates: tuple[str, ...]) ->
             return
 
 
+def class_token(
+    src: TrackedDict, out: Converted, *, pos: Tensor | None = None, pos_key: str | None = None
+) -> None:
+    """Store ``cls_token`` (plus its position embedding ``pos``, if any) as canonical ``cls_token``.
+
+    The class token's position never changes, so its embedding is folded into the token.
+    Whether the encoder keeps it is decided when loading (``VideoViT(cls_token=...)``).
+    """
+    if "cls_token" not in src:
+        return
+    token = src.take("cls_token")
+    if token.ndim != 3 or token.shape[:2] != (1, 1):
+        raise CheckpointError(
+            f"{src.original('cls_token')[0]!r} has shape {list(token.shape)}, expected (1, 1, C)"
+        )
+    if pos is None:
+        out.put("cls_token", token, "cls_token")
+        return
+    out.put(
+        "cls_token", token + pos.reshape(1, 1, -1), "cls_token", *([pos_key] if pos_key else [])
+    )
+
+
 def fold_layer_scale(weight: Tensor, bias: Tensor, gamma: Tensor | None) -> tuple[Tensor, Tensor]:
     """Fold a layer-scale vector into the preceding linear layer: ``g * (Wx + b)`` exactly."""
     if gamma is None:
@@ -244,19 +274,25 @@ def fold_layer_scale(weight: Tensor, bias: Tensor, gamma: Tensor | None) -> tupl
     return weight * gamma[:, None], bias * gamma
 
 
-def fused_qkv_bias(q_bias: Tensor | None, v_bias: Tensor | None, dim: int, like: Tensor) -> Tensor:
-    """``cat(q_bias, 0, v_bias)``: VideoMAE-style attention has no key bias (it is zero)."""
+def fused_qkv_bias(
+    q_bias: Tensor | None,
+    v_bias: Tensor | None,
+    dim: int,
+    like: Tensor,
+    k_bias: Tensor | None = None,
+) -> Tensor:
+    """``cat(q_bias, k_bias, v_bias)``; a missing part is zero (VideoMAE has no key bias)."""
     zeros = torch.zeros(dim, dtype=like.dtype)
-    q = zeros if q_bias is None else q_bias
-    v = zeros if v_bias is None else v_bias
-    return torch.cat([q, zeros, v])
+    parts = [zeros if b is None else b for b in (q_bias, k_bias, v_bias)]
+    return torch.cat(parts)
 
 
 def videomae_style_blocks(src: TrackedDict, out: Converted) -> None:
     """Blocks with fused ``attn.qkv.weight`` and separate ``attn.q_bias`` / ``attn.v_bias``.
 
-    Used by VideoMAE, InternVideo v1, UMT and MVD. Optional layer-scale ``gamma_1`` /
-    ``gamma_2`` are folded into ``attn.proj`` / ``mlp.fc2``.
+    Used by VideoMAE, InternVideo v1, UMT and MVD (and HF VideoMAE after renaming, whose
+    current naming may also bring a key bias, ``attn.k_bias``). Optional layer-scale
+    ``gamma_1`` / ``gamma_2`` are folded into ``attn.proj`` / ``mlp.fc2``.
     """
     indices = block_indices(src.keys(), "blocks.")
     if not indices:
@@ -271,6 +307,7 @@ def videomae_style_blocks(src: TrackedDict, out: Converted) -> None:
         qkv = src.take(b + "attn.qkv.weight")
         dim = qkv.shape[0] // 3
         q_bias, v_bias = src.take_optional(b + "attn.q_bias"), src.take_optional(b + "attn.v_bias")
+        k_bias = src.take_optional(b + "attn.k_bias")
         if src.take_optional(b + "attn.qkv.bias") is not None:
             raise CheckpointError(
                 f"{b}attn.qkv.bias found next to q_bias/v_bias layout; use format 'mae'"
@@ -278,8 +315,9 @@ def videomae_style_blocks(src: TrackedDict, out: Converted) -> None:
         out.put(b + "attn.qkv.weight", qkv, b + "attn.qkv.weight")
         out.put(
             b + "attn.qkv.bias",
-            fused_qkv_bias(q_bias, v_bias, dim, qkv),
+            fused_qkv_bias(q_bias, v_bias, dim, qkv, k_bias),
             b + "attn.q_bias",
+            *([b + "attn.k_bias"] if k_bias is not None else []),
             b + "attn.v_bias",
         )
         for name, gamma_key in (("attn.proj", "gamma_1"), ("mlp.fc2", "gamma_2")):
@@ -291,7 +329,7 @@ def videomae_style_blocks(src: TrackedDict, out: Converted) -> None:
             out.put(b + f"{name}.bias", bias, b + f"{name}.bias")
     if q_bias is None:
         out.report.notes.append("attention has no q/v bias in the checkpoint: qkv bias set to zero")
-    else:
-        out.report.notes.append("k bias set to zero (format stores only q_bias and v_bias)")
+    elif k_bias is None:
+        out.report.notes.append("k bias set to zero (format stores only q and v biases)")
     if any(f"blocks.{i}.gamma_1" in src for i in indices):
         out.report.notes.append("layer-scale gamma_1/gamma_2 folded into attn.proj / mlp.fc2")

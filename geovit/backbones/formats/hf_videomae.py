@@ -2,8 +2,10 @@
 
 Keys (transformers ``modeling_videomae.py``), after ``videomae.`` / ``encoder.`` stripping:
 ``embeddings.patch_embeddings.projection`` (Conv3d), ``layer.N.layernorm_before`` /
-``layernorm_after``, ``layer.N.attention.attention.{query,key,value}.weight`` (no bias) with
-``q_bias`` / ``v_bias``, ``attention.output.dense``, ``intermediate.dense``,
+``layernorm_after``, ``layer.N.attention.attention.{query,key,value}.weight`` with the biases
+either as ``q_bias`` / ``v_bias`` (transformers v4, and every published checkpoint) or as
+``query.bias`` / ``value.bias`` (and possibly ``key.bias``; transformers v5's plain linear
+layers), ``attention.output.dense``, ``intermediate.dense``,
 ``output.dense``; final ``layernorm`` (absent with mean pooling; ``fc_norm`` in
 ``VideoMAEForVideoClassification``). The position sinusoid is not stored.
 
@@ -15,7 +17,7 @@ reported to load ``q_bias`` / ``v_bias`` as zeros (REFERENCE.md section 6). HF's
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import torch
 from torch import Tensor
@@ -81,12 +83,34 @@ def _rename(state_dict: Mapping[str, Tensor]) -> tuple[dict[str, Tensor], dict[s
                 raise CheckpointError(f"checkpoint lacks {name!r}, which the encoder needs")
         qkv = torch.cat([state_dict[n] for n in qkv_names], dim=0)  # (3C, C)
         put(f"{vm}attn.qkv.weight", qkv, *qkv_names)
-        for bias in ("q_bias", "v_bias"):
-            if f"{att}{bias}" in state_dict:
-                put(f"{vm}attn.{bias}", state_dict[f"{att}{bias}"], f"{att}{bias}")
+        _rename_biases(state_dict, att, vm, put)
     for key, value in state_dict.items():
         if key not in consumed:
             if key in out:
                 raise CheckpointError(f"HF key {key!r} collides with a renamed key")
             out[key] = value
     return out, aliases
+
+
+# transformers v4 name -> v5 name of the same bias, and the VideoMAE name both become
+_BIAS_NAMES = (("q_bias", "query.bias", "q_bias"), (None, "key.bias", "k_bias"),
+               ("v_bias", "value.bias", "v_bias"))  # fmt: skip
+
+
+def _rename_biases(
+    state_dict: Mapping[str, Tensor], att: str, vm: str, put: Callable[..., None]
+) -> None:
+    """Attention biases under either naming; a file holding both namings is refused."""
+    old = [
+        f"{att}{v4}" for v4, _, _ in _BIAS_NAMES if v4 is not None and f"{att}{v4}" in state_dict
+    ]
+    new = [f"{att}{v5}" for _, v5, _ in _BIAS_NAMES if f"{att}{v5}" in state_dict]
+    if old and new:
+        raise CheckpointError(
+            f"checkpoint holds both bias namings for {att!r}: {old} (transformers v4) and "
+            f"{new} (v5); keep one"
+        )
+    for v4, v5, ours in _BIAS_NAMES:
+        for name in (v4, v5):
+            if name is not None and f"{att}{name}" in state_dict:
+                put(f"{vm}attn.{ours}", state_dict[f"{att}{name}"], f"{att}{name}")

@@ -21,6 +21,7 @@ from geovit.backbones.formats.common import (
     Converted,
     TrackedDict,
     block_indices,
+    class_token,
     final_norm,
     patch_embed_2d,
     pixel_stats,
@@ -48,11 +49,13 @@ def convert_mae(
     if table.ndim != 3:
         raise CheckpointError(f"'pos_embed' has shape {list(table.shape)}, expected (1, N, C)")
     n = table.shape[1]
+    cls_row = None
     if round((n - 1) ** 0.5) ** 2 == n - 1:  # 1 + s*s: a cls row first
-        spatial = table[:, 1:]
-        out.report.resized.append(
-            ("pos_embed", tuple(table.shape), tuple(spatial.shape), "cls row dropped")
+        cls_row, spatial = table[:, :1], table[:, 1:]
+        how = (
+            "cls row split off (folded into cls_token)" if "cls_token" in src else "cls row dropped"
         )
+        out.report.resized.append(("pos_embed", tuple(table.shape), tuple(spatial.shape), how))
     else:
         spatial = table
     out.grid = split_square(spatial.shape[1], "pos_embed")
@@ -73,8 +76,7 @@ def convert_mae(
                 out.put(k, src.take(k), k)
     final_norm(src, out, ("norm", "fc_norm"))
     pixel_stats(out, IMAGENET_MEAN, IMAGENET_STD, "ImageNet normalisation")
-    if "cls_token" in src:
-        out.report.notes.append("cls_token dropped (no cls token in VideoViT)")
+    class_token(src, out, pos=cls_row, pos_key="pos_embed" if cls_row is not None else None)
     src.reject_unused(("blocks.",))
     out.report.used, out.report.dropped = src.used, src.unused()
     return out

@@ -6,6 +6,15 @@ Layout (REFERENCE.md section 6, mae_st ``models_mae.py`` / ``models_vit.py``):
 ``cls_token``; blocks with separate ``attn.q`` / ``attn.k`` / ``attn.v`` (with biases unless
 trained with ``no_qkv_bias``) and ``attn.proj``; final ``norm``; ``decoder_*`` and
 ``mask_token`` in pretraining files. Pixels are normalised with 0.45 / 0.225.
+
+Pretraining runs with ``cls_embed`` and ``sep_pos_embed`` on (``main_pretrain.py``
+defaults): the class token plus ``pos_embed_class`` is prepended to the visible patch
+tokens and attends with them in every block. It is kept as ``cls_token`` (its position
+embedding folded in); the encoder keeps it only if built with ``cls_token=True``.
+
+Fine-tuned classification files (``models_vit.py``; a ``head`` instead of a decoder)
+apply ``norm`` after mean pooling the patch tokens, not per token; the encoder applies it
+per token, which the load report notes.
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ from geovit.backbones.formats.common import (
     Converted,
     TrackedDict,
     block_indices,
+    class_token,
     final_norm,
     patch_embed_2d,
     pixel_stats,
@@ -67,12 +77,24 @@ def convert_mae_st(
 
     _blocks(src, out)
     final_norm(src, out, ("norm", "fc_norm"))
+    if "head.weight" in src and "norm.weight" in src and not _is_pretraining(src):
+        out.report.notes.append(
+            "final norm taken from 'norm', which this fine-tuned MAE_st file (models_vit.py) "
+            "applies after mean pooling, not per token: the encoder applies it per token"
+        )
     pixel_stats(out, MAE_ST_MEAN, MAE_ST_STD, "mae_st Kinetics normalisation")
-    if "cls_token" in src:
-        out.report.notes.append("cls_token and pos_embed_class dropped (no cls token in VideoViT)")
+    pos_class = src.take_optional("pos_embed_class") if "cls_token" in src else None
+    class_token(
+        src, out, pos=pos_class, pos_key="pos_embed_class" if pos_class is not None else None
+    )
     src.reject_unused(("blocks.",))
     out.report.used, out.report.dropped = src.used, src.unused()
     return out
+
+
+def _is_pretraining(src: TrackedDict) -> bool:
+    """A pretraining file carries the MAE decoder (its ``norm`` is a per-token norm)."""
+    return any(k.startswith(("decoder_", "mask_token")) for k in src.keys())
 
 
 def _blocks(src: TrackedDict, out: Converted) -> None:
