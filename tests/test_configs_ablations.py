@@ -25,6 +25,8 @@ def weights(path: str | None, fmt: str | None = None) -> dict[str, Any]:
     changes: dict[str, Any] = {"model.init_args.pretrained": path}
     if fmt is not None:
         changes["model.init_args.pretrained_format"] = fmt
+    if fmt in ("videomae", "umt", "mvd"):  # joint position tables: one table per frame
+        changes[f"{ENCODER}.pos_embed"] = "per_frame"
     return changes
 
 
@@ -58,6 +60,7 @@ ABLATION_CHANGES: dict[str, dict[str, Any]] = {
     "size_large": size(1024, 24, 16, "l"),
     "decoder_raft_vit_context": {f"{HEAD}.class_path": "geovit.heads.CostVolumeHead"},
     "decoder_warping": {f"{HEAD}.class_path": "geovit.heads.RefinementHead"},
+    "cls_token": {f"{ENCODER}.cls_token": True},
 }
 #: rows of the ablation tables that ARE the default C stage: composing them changes nothing
 DEFAULT_ROWS = ("backbone_mae_st", "iters_6", "decoder_warping")

@@ -15,3 +15,9 @@ model:
   init_args:
     pretrained: $GEOVIT_WEIGHTS/internvideo/mae-l/pytorch_model.bin
     pretrained_format: videomae
+    model:
+      init_args:
+        encoder:
+          # This checkpoint stores one position table over (frame, position): its per-half
+          # means are two spatial tables, held exactly only per frame (VideoViT pos_embed).
+          init_args: {pos_embed: per_frame}

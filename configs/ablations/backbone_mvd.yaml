@@ -16,3 +16,9 @@ model:
   init_args:
     pretrained: $GEOVIT_WEIGHTS/mvd/mvd_vit_large_with_vit_large_teacher_k400_epoch_400/checkpoint-399.pth
     pretrained_format: mvd
+    model:
+      init_args:
+        encoder:
+          # This checkpoint stores one position table over (frame, position): its per-half
+          # means are two spatial tables, held exactly only per frame (VideoViT pos_embed).
+          init_args: {pos_embed: per_frame}

@@ -15,3 +15,9 @@ model:
   init_args:
     pretrained: $GEOVIT_WEIGHTS/umt/l16_ptk710_f8_res224.pth
     pretrained_format: umt
+    model:
+      init_args:
+        encoder:
+          # This checkpoint stores one position table over (frame, position): its per-half
+          # means are two spatial tables, held exactly only per frame (VideoViT pos_embed).
+          init_args: {pos_embed: per_frame}
