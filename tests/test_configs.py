@@ -61,6 +61,7 @@ ABLATIONS = tuple(
         *(f"size_{s}" for s in ("small", "base", "large")),
         "decoder_raft_vit_context",
         "decoder_warping",
+        "cls_token",
     )
 )
 TRAINER_PRESETS = ("trainer/cpu", "trainer/ddp_8gpu", "trainer/multinode", "trainer/wandb")
