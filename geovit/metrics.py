@@ -1,20 +1,30 @@
 """Benchmark metrics for flow, stereo and depth as ``torchmetrics.Metric`` subclasses.
 
-Every state is a sum (``dist_reduce_fx="sum"``): float64 sums of per-pixel terms
-and int64 counts, so merging shards (DDP, or :meth:`Metric.merge_state`) gives
-exactly the value of one pass over the whole set, whatever the split.
+Every state is a sum (``dist_reduce_fx="sum"``): float64 sums and int64 counts, so
+merging shards (DDP, or :meth:`Metric.merge_state`) gives exactly the value of one
+pass over the whole set, whatever the split.
 
-Two reductions:
+Each output metric has its own reduction:
 
-- ``"pixel"`` (default): each term is averaged over all valid pixels of the
-  whole set. This is the Sintel and KITTI Fl-all convention.
-- ``"image"``: the metric is computed per image, then averaged over images;
-  images without a valid pixel are skipped (counted in ``skipped_images``).
-  RAFT's KITTI "EPE" (F1-epe) and unimatch's DeMoN depth numbers are per-image.
+- ``"pixel"`` (default): averaged over all valid pixels of the whole set (pooled).
+  This is the Sintel convention and KITTI's Fl-all.
+- ``"image"``: computed per image (mean over the image's valid pixels), then
+  averaged over images; images without a valid pixel are skipped (counted in
+  ``skipped_images``). RAFT's and FlowFormer's KITTI "EPE" (``validate_kitti``)
+  and unimatch's DeMoN depth numbers are per-image.
+
+``reduction`` is one of the two for every output, or a mapping from output name
+to reduction (names left out are ``"pixel"``). The KITTI-2015 flow protocol of
+RAFT/FlowFormer (the paper's Table 1) is ``FlowMetrics(reduction={"epe": "image"})``
+(:data:`KITTI_FLOW_REDUCTION`): EPE per image, Fl-all pooled over every valid pixel.
+
+Both kinds of sums are kept whatever the reduction: per-pixel term sums with the
+valid-pixel count (``pixels``), and sums of per-image values with the count of
+images that had a valid pixel (``images``).
 
 ``compute()`` returns a dict of 0-dim float64 tensors plus int64 ``samples``
 (images passed to ``update``) and ``skipped_images`` (images with no valid
-pixel, in either reduction). A metric is NaN when nothing was valid.
+pixel). A metric is NaN when nothing was valid.
 
 Valid pixels: the given mask AND a finite target (non-finite ground truth is
 treated as missing). Non-finite *predictions* are kept on purpose, so a broken
@@ -23,15 +33,27 @@ model shows up as NaN instead of being hidden.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import ClassVar, Literal
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-__all__ = ["DepthMetrics", "DenseMetric", "FlowMetrics", "StereoMetrics"]
+__all__ = [
+    "KITTI_FLOW_REDUCTION",
+    "DenseMetric",
+    "DepthMetrics",
+    "FlowMetrics",
+    "StereoMetrics",
+]
 
 Reduction = Literal["pixel", "image"]
+REDUCTIONS: tuple[str, ...] = ("pixel", "image")
+
+#: RAFT's and FlowFormer's ``validate_kitti``: EPE averaged per image, Fl-all (and the
+#: px thresholds, which they do not report) pooled over all valid pixels of the set.
+KITTI_FLOW_REDUCTION: dict[str, Reduction] = {"epe": "image"}
 
 
 class DenseMetric(Metric):
@@ -40,6 +62,10 @@ class DenseMetric(Metric):
     Subclasses set ``channels`` (required D), ``term_names`` (per-pixel
     quantities whose mean is needed) and ``metric_names`` (outputs of
     ``finalize``), and implement ``terms`` and ``finalize``.
+
+    Args:
+        reduction: ``"pixel"`` or ``"image"`` for every output, or a mapping
+            ``{metric name: reduction}`` (outputs not named are ``"pixel"``).
     """
 
     is_differentiable: ClassVar[bool] = False
@@ -48,21 +74,45 @@ class DenseMetric(Metric):
     term_names: ClassVar[tuple[str, ...]]
     metric_names: ClassVar[tuple[str, ...]]
 
-    def __init__(self, *, reduction: Reduction = "pixel") -> None:
+    def __init__(self, *, reduction: Reduction | dict[str, Reduction] = "pixel") -> None:
         super().__init__()
-        if reduction not in ("pixel", "image"):
-            raise ValueError(f"reduction must be 'pixel' or 'image', got {reduction!r}")
-        self.reduction: Reduction = reduction
-        summed = self.term_names if reduction == "pixel" else self.metric_names
-        for name in summed:
-            zero = torch.tensor(0.0, dtype=torch.float64)
-            self.add_state(f"sum_{name}", default=zero, dist_reduce_fx="sum")
-        # pixel: number of valid pixels; image: number of images with a valid pixel.
-        self.add_state("count", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum")
-        self.add_state("samples", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum")
-        self.add_state(
-            "skipped_images", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum"
-        )
+        self.reductions: dict[str, Reduction] = self._parse_reduction(reduction)
+        zero = torch.tensor(0.0, dtype=torch.float64)
+        for name in self.term_names:  # pooled: sum over valid pixels of each term
+            self.add_state(f"sum_{name}", default=zero.clone(), dist_reduce_fx="sum")
+        for name in self.metric_names:  # per image: sum over images of each image's value
+            self.add_state(f"image_sum_{name}", default=zero.clone(), dist_reduce_fx="sum")
+        count = torch.tensor(0, dtype=torch.int64)
+        self.add_state("pixels", default=count.clone(), dist_reduce_fx="sum")  # valid pixels
+        self.add_state("images", default=count.clone(), dist_reduce_fx="sum")  # with a valid pixel
+        self.add_state("samples", default=count.clone(), dist_reduce_fx="sum")
+        self.add_state("skipped_images", default=count.clone(), dist_reduce_fx="sum")
+
+    @classmethod
+    def _parse_reduction(cls, reduction: object) -> dict[str, Reduction]:
+        """``reduction`` -> ``{metric name: reduction}`` for every output, or ValueError."""
+        where = f"{cls.__name__}(reduction=...)"
+        if isinstance(reduction, str):
+            if reduction not in REDUCTIONS:
+                raise ValueError(
+                    f"{where}: reduction must be 'pixel' or 'image', got {reduction!r}"
+                )
+            return dict.fromkeys(cls.metric_names, reduction)  # type: ignore[arg-type]
+        if not isinstance(reduction, Mapping):
+            raise ValueError(
+                f"{where}: reduction must be 'pixel', 'image' or a mapping from metric name to "
+                f"one of them, got {reduction!r}"
+            )
+        unknown = sorted(set(reduction) - set(cls.metric_names))
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown metric(s) {unknown}; {cls.__name__} reports "
+                f"{list(cls.metric_names)}"
+            )
+        bad = {k: v for k, v in reduction.items() if v not in REDUCTIONS}
+        if bad:
+            raise ValueError(f"{where}: reductions must be 'pixel' or 'image', got {bad}")
+        return {name: reduction.get(name, "pixel") for name in cls.metric_names}
 
     def terms(self, pred: Tensor, target: Tensor) -> dict[str, Tensor]:
         """Per-pixel terms: float64 (B,D,H,W) inputs -> ``term_names`` -> (B,H,W) float64."""
@@ -120,15 +170,13 @@ class DenseMetric(Metric):
         has_pixels = pixels > 0
         self.samples += pred.shape[0]
         self.skipped_images += (~has_pixels).sum()
-        if self.reduction == "pixel":
-            for name in self.term_names:
-                self._accumulate(f"sum_{name}", sums[name].sum())
-            self.count += pixels.sum()
-            return
-        means = {k: v / pixels.clamp(min=1) for k, v in sums.items()}  # (B,)
+        for name in self.term_names:
+            self._accumulate(f"sum_{name}", sums[name].sum())
+        self.pixels += pixels.sum()
+        means = {k: v / pixels.clamp(min=1) for k, v in sums.items()}  # (B,) per image
         for name, value in self.finalize(means).items():
-            self._accumulate(f"sum_{name}", torch.where(has_pixels, value, 0.0).sum())
-        self.count += has_pixels.sum()
+            self._accumulate(f"image_sum_{name}", torch.where(has_pixels, value, 0.0).sum())
+        self.images += has_pixels.sum()
 
     def _accumulate(self, state: str, value: Tensor) -> None:
         # Module.to(dtype) (Lightning's "true" half precision) also casts float states;
@@ -137,12 +185,14 @@ class DenseMetric(Metric):
 
     def compute(self) -> dict[str, Tensor]:
         """``metric_names`` (0-dim float64) plus ``samples``, ``skipped_images`` (int64)."""
-        count = self.count.double()
-        if self.reduction == "pixel":
-            means = {name: getattr(self, f"sum_{name}") / count for name in self.term_names}
-            result = self.finalize(means)
-        else:
-            result = {name: getattr(self, f"sum_{name}") / count for name in self.metric_names}
+        pooled = self.finalize(
+            {name: getattr(self, f"sum_{name}") / self.pixels.double() for name in self.term_names}
+        )
+        images = self.images.double()
+        result = {
+            name: pooled[name] if how == "pixel" else getattr(self, f"image_sum_{name}") / images
+            for name, how in self.reductions.items()
+        }
         counts = {"samples": self.samples.clone(), "skipped_images": self.skipped_images.clone()}
         return {**result, **counts}
 
@@ -158,6 +208,9 @@ class FlowMetrics(DenseMetric):
     ``epe``: mean end-point error (L2 over the two channels), px.
     ``px1``/``px3``/``px5``: % of valid pixels with EPE < 1/3/5 px.
     ``fl_all``: KITTI Fl-all, % of valid pixels with EPE > 3 px and EPE > 5% of |gt|.
+
+    Sintel: the default (everything pooled over pixels). KITTI-2015 as RAFT/FlowFormer
+    evaluate it: ``FlowMetrics(reduction={"epe": "image"})`` (:data:`KITTI_FLOW_REDUCTION`).
     """
 
     channels: ClassVar[int] = 2
@@ -190,7 +243,9 @@ class StereoMetrics(DenseMetric):
 
     ``epe``: mean |error|, px. ``bad_1``/``bad_2``/``bad_4``: % of valid pixels
     with |error| > 1/2/4 px (ETH3D bad-N). ``d1``: KITTI D1, % with
-    |error| > 3 px and > 5% of the true disparity.
+    |error| > 3 px and > 5% of the true disparity. Pooled over pixels by default; a
+    per-image protocol is a ``reduction`` mapping, e.g. ``{"epe": "image"}`` (as for KITTI
+    flow) or ``{"epe": "image", "bad_1": "image"}``.
     """
 
     channels: ClassVar[int] = 1
@@ -236,7 +291,11 @@ class DepthMetrics(DenseMetric):
     )  # fmt: skip
 
     def __init__(
-        self, *, min_depth: float = 0.5, max_depth: float = 10.0, reduction: Reduction = "pixel"
+        self,
+        *,
+        min_depth: float = 0.5,
+        max_depth: float = 10.0,
+        reduction: Reduction | dict[str, Reduction] = "pixel",
     ) -> None:
         if not 0 < min_depth < max_depth:
             raise ValueError(

@@ -10,7 +10,13 @@ import pytest
 import torch
 
 from geovit.io import read_kitti_disparity, read_kitti_flow
-from geovit.metrics import DenseMetric, DepthMetrics, FlowMetrics, StereoMetrics
+from geovit.metrics import (
+    KITTI_FLOW_REDUCTION,
+    DenseMetric,
+    DepthMetrics,
+    FlowMetrics,
+    StereoMetrics,
+)
 
 Reference = Callable[[np.ndarray, np.ndarray], dict[str, float]]
 
@@ -99,7 +105,14 @@ def to_torch(*arrays: np.ndarray) -> list[torch.Tensor]:
     return [torch.from_numpy(a) for a in arrays]
 
 
-@pytest.mark.parametrize("reduction", ["pixel", "image"])
+def reduction_option(metric_cls: type[DenseMetric], reduction: str) -> str | dict[str, str]:
+    """ "pixel"/"image" as given; "mixed": every other metric per image, the rest pooled."""
+    if reduction != "mixed":
+        return reduction
+    return {name: ("image", "pixel")[i % 2] for i, name in enumerate(metric_cls.metric_names)}
+
+
+@pytest.mark.parametrize("reduction", ["pixel", "image", "mixed"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("task", list(CASES))
 def test_matches_numpy_on_random_batches(task: str, seed: int, reduction: str) -> None:
@@ -111,8 +124,15 @@ def test_matches_numpy_on_random_batches(task: str, seed: int, reduction: str) -
         mask_ref = mask & (gt[:, 0] > 0.5) & (gt[:, 0] < 10.0)
     else:
         mask_ref = mask
-    expected = reduce_reference(reference, pred, gt, mask_ref, reduction)
-    metric = metric_cls(reduction=reduction)
+    option = reduction_option(metric_cls, reduction)
+    by_reduction = {
+        r: reduce_reference(reference, pred, gt, mask_ref, r) for r in ("pixel", "image")
+    }
+    expected = {
+        name: by_reduction[option if isinstance(option, str) else option[name]][name]
+        for name in metric_cls.metric_names
+    }
+    metric = metric_cls(reduction=option)
     # Two updates, the second in float32 with a (B,1,H,W) mask, to exercise accumulation.
     p, g, m = to_torch(pred, gt, mask)
     metric.update(p[:3], g[:3], m[:3])
@@ -126,12 +146,13 @@ def test_matches_numpy_on_random_batches(task: str, seed: int, reduction: str) -
         assert result[name].item() == pytest.approx(value, rel=1e-10, abs=1e-12), name
 
 
-@pytest.mark.parametrize("reduction", ["pixel", "image"])
+@pytest.mark.parametrize("reduction", ["pixel", "image", "mixed"])
 @pytest.mark.parametrize("task", list(CASES))
 def test_merged_halves_equal_whole(task: str, reduction: str) -> None:
     metric_cls, _, channels, positive = CASES[task]
     p, g, m = to_torch(*random_batch(7, channels, positive))
-    whole, first, second = (metric_cls(reduction=reduction) for _ in range(3))
+    option = reduction_option(metric_cls, reduction)
+    whole, first, second = (metric_cls(reduction=option) for _ in range(3))
     whole.update(p, g, m)
     first.update(p[:1], g[:1], m[:1])
     second.update(p[1:], g[1:], m[1:])
@@ -140,9 +161,9 @@ def test_merged_halves_equal_whole(task: str, reduction: str) -> None:
     for name, value in expected.items():
         torch.testing.assert_close(merged[name], value, rtol=1e-12, atol=0)
     # Counts are exact.
-    assert first.count.item() == whole.count.item()
+    assert (first.pixels.item(), first.images.item()) == (whole.pixels.item(), whole.images.item())
     first.reset()
-    assert first.samples.item() == 0 and first.count.item() == 0
+    assert first.samples.item() == 0 and first.pixels.item() == 0 and first.images.item() == 0
 
 
 def test_forward_returns_batch_value_and_accumulates() -> None:
@@ -170,6 +191,79 @@ def test_fl_all_kitti_hand_case() -> None:
     assert [result[k].item() for k in ("px1", "px3", "px5")] == pytest.approx([0, 100 / 3, 100])
 
 
+def kitti_protocol_reference(
+    preds: list[np.ndarray], gts: list[np.ndarray], valids: list[np.ndarray]
+) -> dict[str, float]:
+    """RAFT's/FlowFormer's ``validate_kitti`` in numpy: per image (2,H,W) flows, (H,W) mask.
+
+    EPE: mean over each image's valid pixels, then mean over images. Fl-all: outlier
+    (EPE > 3 px and EPE / |gt| > 5%) flags of all valid pixels of all images, one mean.
+    """
+    epe_per_image, outliers = [], []
+    for pred, gt, valid in zip(preds, gts, valids, strict=True):
+        epe = np.sqrt(((pred - gt) ** 2).sum(axis=0)).reshape(-1)
+        magnitude = np.sqrt((gt**2).sum(axis=0)).reshape(-1)
+        keep = valid.reshape(-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            outlier = (epe > 3.0) & ((epe / magnitude) > 0.05)
+        epe_per_image.append(epe[keep].mean())
+        outliers.append(outlier[keep].astype(np.float64))
+    return {
+        "epe": float(np.mean(epe_per_image)),
+        "fl_all": float(100 * np.mean(np.concatenate(outliers))),
+    }
+
+
+def kitti_like_images() -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Three (2,12,16) pairs with 10%, 50% and 100% valid pixels (sparse as KITTI's lidar
+    ground truth) and errors that grow where the ground truth is sparse."""
+    rng = np.random.default_rng(3)
+    preds, gts, valids = [], [], []
+    for fraction, noise in ((0.1, 12.0), (0.5, 4.0), (1.0, 1.0)):
+        gt = rng.normal(scale=15.0, size=(2, 12, 16))
+        gt[:, 0, 0] = 0.0  # |gt| = 0: epe / |gt| is inf (or nan) in the reference
+        preds.append(gt + rng.normal(scale=noise, size=gt.shape))
+        gts.append(gt)
+        valid = rng.random((12, 16)) < fraction
+        valid[0, 0] = True
+        valids.append(valid)
+    return preds, gts, valids
+
+
+def test_kitti_protocol_matches_numpy_reimplementation() -> None:
+    preds, gts, valids = kitti_like_images()
+    assert len({int(v.sum()) for v in valids}) == 3  # different valid-pixel counts
+    expected = kitti_protocol_reference(preds, gts, valids)
+    metric = FlowMetrics(reduction=KITTI_FLOW_REDUCTION)
+    for pred, gt, valid in zip(preds, gts, valids, strict=True):  # one image per batch (KITTI)
+        metric.update(*to_torch(pred[None], gt[None], valid[None]))
+    result = metric.compute()
+    assert result["epe"].item() == pytest.approx(expected["epe"], rel=1e-12)
+    assert result["fl_all"].item() == pytest.approx(expected["fl_all"], rel=1e-12)
+    assert result["samples"].item() == 3
+    # The two averages differ here, so a single reduction for both cannot pass.
+    pooled, per_image = FlowMetrics(reduction="pixel"), FlowMetrics(reduction="image")
+    for single in (pooled, per_image):
+        for pred, gt, valid in zip(preds, gts, valids, strict=True):
+            single.update(*to_torch(pred[None], gt[None], valid[None]))
+    assert pooled.compute()["epe"].item() < 0.8 * expected["epe"]
+    assert abs(per_image.compute()["fl_all"].item() - expected["fl_all"]) > 1.0
+
+
+def test_kitti_protocol_is_exact_over_shards_and_batches() -> None:
+    """DDP: shards of images (and a batch of two) merge to the one-pass KITTI values."""
+    preds, gts, valids = kitti_like_images()
+    expected = kitti_protocol_reference(preds, gts, valids)
+    first, second = (FlowMetrics(reduction={"epe": "image"}) for _ in range(2))
+    p, g, m = to_torch(np.stack(preds), np.stack(gts), np.stack(valids))
+    first.update(p[:2], g[:2], m[:2])
+    second.update(p[2:], g[2:], m[2:])
+    first.merge_state(second)
+    result = first.compute()
+    assert result["epe"].item() == pytest.approx(expected["epe"], rel=1e-12)
+    assert result["fl_all"].item() == pytest.approx(expected["fl_all"], rel=1e-12)
+
+
 def test_stereo_thresholds_are_strict() -> None:
     # Errors 1 (not bad_1), 2 (bad_1 only), 4 at gt 100 (not d1: 4 < 5), 4 at gt 50 (d1).
     gt = torch.tensor([10.0, 10.0, 100.0, 50.0]).view(1, 1, 1, 4)
@@ -189,7 +283,7 @@ def test_depth_ratio_boundary_clamp_and_range() -> None:
     metric = DepthMetrics(min_depth=0.5, max_depth=10.0)
     metric.update(pred, gt, torch.ones(1, 1, 4, dtype=torch.bool))
     result = metric.compute()
-    assert metric.count.item() == 2
+    assert metric.pixels.item() == 2
     assert result["abs_rel"].item() == pytest.approx((0.25 + 0.5) / 2)
     assert result["rmse"].item() == pytest.approx(np.sqrt((0.25 + 0.25) / 2))
     # Ratios are 1.25 and 2 (= 1 / 0.5): a1 neither, a2 and a3 only the first.
@@ -207,7 +301,7 @@ def test_non_finite_targets_are_excluded_but_non_finite_predictions_kept() -> No
     metric.update(p, poisoned, everywhere)
     expected.update(p, g, without)
     torch.testing.assert_close(metric.compute(), expected.compute(), rtol=0, atol=0)
-    assert metric.count.item() == 4 * 6 * 9 - 2
+    assert metric.pixels.item() == 4 * 6 * 9 - 2
     bad_pred = p.clone()
     bad_pred[0, :, 0, 0] = float("nan")
     metric = FlowMetrics()
@@ -263,6 +357,10 @@ def test_bad_dtypes_and_options_raise() -> None:
         )
     with pytest.raises(ValueError, match="reduction"):
         FlowMetrics(reduction="mean")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"unknown metric\(s\) \['f1'\].*fl_all"):
+        FlowMetrics(reduction={"epe": "image", "f1": "pixel"})  # type: ignore[dict-item]
+    with pytest.raises(ValueError, match=r"'epe': 'mean'"):
+        StereoMetrics(reduction={"epe": "mean"})  # type: ignore[dict-item]
     with pytest.raises(ValueError, match="min_depth"):
         DepthMetrics(min_depth=2.0, max_depth=1.0)
 
@@ -284,7 +382,7 @@ def test_kitti_flow_closed_forms(realdata: Path) -> None:
     metric.reset()
     metric.update(gt, gt, mask)
     assert metric.compute()["epe"].item() == 0.0
-    assert metric.samples.item() == 1 and metric.count.item() == valid.sum()
+    assert metric.samples.item() == 1 and metric.pixels.item() == valid.sum()
 
 
 @pytest.mark.realdata
@@ -308,7 +406,7 @@ def test_demon_depth_scaled_prediction(realdata: Path) -> None:
     result = metric.compute()
     in_range = (depth > 0.5) & (depth < 10.0)
     assert 0 < in_range.sum() < (depth > 0).sum()  # the range really cuts something here
-    assert metric.count.item() == in_range.sum()
+    assert metric.pixels.item() == in_range.sum()
     assert result["abs_rel"].item() == pytest.approx(0.25, rel=1e-12)
     assert result["rmse"].item() == pytest.approx(0.25 * np.sqrt(np.mean(depth[in_range] ** 2)))
     assert result["rmse_log"].item() == pytest.approx(np.log(1.25), rel=1e-12)
