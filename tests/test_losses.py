@@ -47,6 +47,32 @@ def test_hand_example_valid_and_all_normalization() -> None:
     assert sequence_loss([pred], target, valid, normalization="all").item() == 1.0
 
 
+def test_sparse_batch_exact_values_for_both_normalisations() -> None:
+    """KITTI-like sparse batch: image 0 has 1 of 4 valid pixels, image 1 has 3 of 4.
+
+    Final prediction: valid |errors| sum to 4 + 4 = 8 over 4 valid pixels x 2 channels, so
+    "valid" gives 8 / 8 = 1 and "all" (RAFT, unimatch: mean(valid * |g - y|) over 2 x 2 x 4
+    entries) gives 8 / 16 = 0.5. The first prediction doubles every error (2 and 1), and
+    gamma 0.5 weighs it by 0.5: 0.5 * 2 + 1 = 2 and 0.5 * 1 + 0.5 = 1.
+    """
+    target = torch.zeros(2, 2, 1, 4)
+    final = torch.full((2, 2, 1, 4), 100.0)  # invalid pixels: huge errors that must not count
+    final[0, :, 0, 1] = torch.tensor([2.0, -2.0])  # the only valid pixel of image 0
+    final[1, :, 0, 0] = torch.tensor([1.0, 0.0])
+    final[1, :, 0, 2] = torch.tensor([0.0, -1.0])
+    final[1, :, 0, 3] = torch.tensor([1.0, 1.0])
+    valid = torch.tensor([[[False, True, False, False]], [[True, False, True, True]]])
+    predictions = [2 * final, final]
+    options = {"gamma": 0.5, "max_magnitude": None}
+    assert sequence_loss(predictions, target, valid, **options).item() == 2.0
+    assert sequence_loss(predictions, target, valid, normalization="all", **options).item() == 1.0
+    # RAFT's formula, written out: sum_t gamma^(T-t) * mean(valid[:, None] * |g_t - y|)
+    mask = valid[:, None].numpy()
+    weighted = zip((0.5, 1.0), predictions, strict=True)
+    raft = sum(w * (mask * np.abs(p.numpy())).mean() for w, p in weighted)
+    assert raft == 1.0
+
+
 def test_invalid_pixels_with_huge_error_do_not_change_loss() -> None:
     generator = torch.Generator().manual_seed(0)
     target = torch.randn(2, 2, 8, 8, generator=generator)

@@ -33,6 +33,11 @@ model:
   init_args:
     lr: 1.0e-4
     gamma: 0.9
+    # Loss normalisation (the paper's Eq. 2 gives only "d_L1"): "all" divides the masked L1
+    # sum by ALL pixels of the batch, RAFT's mean(valid * |g - y|), as FlowFormer and unimatch
+    # also do; the paper follows RAFT's training protocol, so "all" reproduces its recipe.
+    # "valid" (the task default) would weigh sparse KITTI/HD1K batches up in the mix stage.
+    loss_normalization: all
     pretrained: $GEOVIT_WEIGHTS/mae_st/vit_l/k400_400ep_rep4_mr9_16x4.pyth
     pretrained_format: mae_st
     init_from: null

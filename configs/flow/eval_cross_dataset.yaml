@@ -11,7 +11,7 @@
 #   ... --config configs/ablations/iters_12.yaml --config configs/flow/eval_cross_dataset.yaml \
 #       --model.init_args.init_from outputs/ablations/iters_12/things/checkpoints/last.ckpt
 # Logs to outputs/flow/eval_cross_dataset/. Paper C+T numbers: Sintel clean 0.69, final 1.78,
-# KITTI EPE 3.15, F1-all 11.45.
+# KITTI EPE 3.15 (per image), F1-all 11.45 (over all valid pixels).
 trainer:
   default_root_dir: outputs/flow/eval_cross_dataset
   logger:
@@ -24,6 +24,13 @@ model:
     tile_size: [384, 768]
     tile_stride: 224
     tile_weighting: gaussian
+    # Table 1's KITTI numbers follow RAFT's/FlowFormer's validate_kitti: EPE averaged per image
+    # (mean over its valid pixels, then over images), Fl-all over all valid pixels of the set.
+    # Sintel stays pooled over pixels (the task's default metric).
+    set_metrics:
+      kitti:
+        class_path: geovit.metrics.FlowMetrics
+        init_args: {reduction: {epe: image}}
 data:
   class_path: datamodules.FlowDataModule
   init_args:

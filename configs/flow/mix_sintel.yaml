@@ -33,10 +33,19 @@ model:
   init_args:
     lr: 2.5e-5
     gamma: 0.9
+    # Loss normalisation (the paper's Eq. 2 gives only "d_L1"): "all" divides the masked L1
+    # sum by ALL pixels of the batch, RAFT's mean(valid * |g - y|), as FlowFormer and unimatch
+    # also do; the paper follows RAFT's training protocol, so "all" reproduces its recipe.
+    # "valid" (the task default) would weigh sparse KITTI/HD1K batches up in the mix stage.
+    loss_normalization: all
     tile_size: [288, 960]
     tile_stride: 224
     pretrained: null
     init_from: outputs/flow/things/checkpoints/last.ckpt
+    set_metrics:  # KITTI as RAFT's/FlowFormer's validate_kitti: EPE per image, Fl-all pooled
+      kitti:
+        class_path: geovit.metrics.FlowMetrics
+        init_args: {reduction: {epe: image}}
     model:
       class_path: geovit.model.GeoViT
       init_args:

@@ -31,6 +31,11 @@ model:
   init_args:
     lr: 1.0e-5
     gamma: 0.9
+    # Loss normalisation (the paper's Eq. 2 gives only "d_L1"): "all" divides the masked L1
+    # sum by ALL pixels of the batch, RAFT's mean(valid * |g - y|), as FlowFormer and unimatch
+    # also do; the paper follows RAFT's training protocol, so "all" reproduces its recipe.
+    # "valid" (the task default) would weigh sparse KITTI/HD1K batches up in the mix stage.
+    loss_normalization: all
     tile_size: [416, 1024]
     tile_stride: 224
     pretrained: null

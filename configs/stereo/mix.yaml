@@ -34,6 +34,9 @@ model:
   init_args:
     lr: 5.0e-6
     gamma: 0.9
+    # Loss normalisation: "valid" (mean over valid pixels), as unimatch's stereo loss, which
+    # the paper's stereo stages follow (smooth L1 of pred[mask] vs gt[mask], mean).
+    loss_normalization: valid
     tile_size: [416, 640]
     tile_stride: 224
     pretrained: null

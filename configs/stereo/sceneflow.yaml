@@ -33,6 +33,9 @@ model:
   init_args:
     lr: 5.0e-5
     gamma: 0.9
+    # Loss normalisation: "valid" (mean over valid pixels), as unimatch's stereo loss, which
+    # the paper's stereo stages follow (smooth L1 of pred[mask] vs gt[mask], mean).
+    loss_normalization: valid
     tile_size: [384, 768]
     tile_stride: 224
     pretrained: null

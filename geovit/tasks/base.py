@@ -31,7 +31,7 @@ import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
-from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from lightning.pytorch.utilities.warnings import PossibleUserWarning
 from torch import Tensor
 from torch.utils.data import DistributedSampler
@@ -39,7 +39,7 @@ from torchmetrics import Metric
 
 from geovit.backbones import load_pretrained
 from geovit.geometry import Cameras, Geometry
-from geovit.losses import sequence_loss
+from geovit.losses import Normalization, sequence_loss
 from geovit.model import GeoViT
 from geovit.ops import TiledInference
 from geovit.tasks.init_from import load_weights
@@ -76,6 +76,9 @@ class GeometryTask(L.LightningModule):
         gamma: sequence-loss decay ``gamma^(T-t)``.
         max_magnitude: ground truth at or above this magnitude is left out of the
             loss (RAFT: 400 px for flow); ``None`` keeps everything.
+        loss_normalization: the L1 term of each step is divided by the number of valid
+            pixels (``"valid"``) or by all pixels of the batch (``"all"``, RAFT's and
+            unimatch's flow loss ``mean(valid * |g - y|)``), see :mod:`geovit.losses`.
         eval_iters: refinement steps at evaluation (default: the model's ``iters``).
         adaptive_stop: at evaluation, stop refining once a step's mean update
             falls below this (see :meth:`GeoViT.forward`); ``None`` runs every step.
@@ -95,6 +98,9 @@ class GeometryTask(L.LightningModule):
         num_visualisations: images of the first batch of each evaluation set to draw.
         metric: the evaluation metric, copied fresh for every set (default: the
             task's, e.g. ``DepthMetrics(min_depth=0.5, max_depth=10)`` for depth).
+        set_metrics: metrics of named evaluation sets that replace ``metric`` for those
+            sets, e.g. ``{"kitti": FlowMetrics(reduction={"epe": "image"})}`` (KITTI's
+            per-image EPE); a name that is not an evaluation set of the run is warned about.
         max_nonfinite_steps: a step whose loss or gradient is NaN/Inf is skipped,
             counted (``train/nonfinite_steps``) and logged with its sample ids; this
             many in a row stop the run with an error.
@@ -116,6 +122,7 @@ class GeometryTask(L.LightningModule):
         warmup: float = 0.05,
         gamma: float = 0.9,
         max_magnitude: float | None | Literal["default"] = "default",
+        loss_normalization: Normalization = "valid",
         eval_iters: int | None = None,
         adaptive_stop: float | None = None,
         tile_size: tuple[int, int] | None = None,
@@ -127,6 +134,7 @@ class GeometryTask(L.LightningModule):
         init_ignore: list[str] | None = None,
         num_visualisations: int = 2,
         metric: Metric | None = None,
+        set_metrics: dict[str, Metric] | None = None,
         max_nonfinite_steps: int = 10,
     ) -> None:
         super().__init__()
@@ -146,12 +154,17 @@ class GeometryTask(L.LightningModule):
             raise ValueError(f"{name}: give both tile_size and tile_stride, or neither")
         if tile_size is not None and not self.supports_tiling:
             raise ValueError(f"{name}: tiled inference is not supported (tile_size)")
-        self.save_hyperparameters(ignore=["model", "metric"])
+        if loss_normalization not in ("valid", "all"):
+            raise ValueError(
+                f"{name}: loss_normalization must be 'valid' or 'all', got {loss_normalization!r}"
+            )
+        self.save_hyperparameters(ignore=["model", "metric", "set_metrics"])
         self.model = model
         self.lr, self.weight_decay, self.warmup, self.gamma = lr, weight_decay, warmup, gamma
         self.max_magnitude = (
             self.default_max_magnitude if max_magnitude == "default" else max_magnitude
         )
+        self.loss_normalization: Normalization = loss_normalization
         self.eval_iters = eval_iters
         self.adaptive_stop = adaptive_stop
         self.tiler = (
@@ -161,6 +174,7 @@ class GeometryTask(L.LightningModule):
         )
         self.num_visualisations = num_visualisations
         self.metric_template = self.default_metric() if metric is None else metric
+        self.set_metrics: dict[str, Metric] = dict(set_metrics or {})  # not submodules
         self.nonfinite = NonFiniteGuard(max_nonfinite_steps)
         self._metrics: dict[str, Metric] = {}
         if pretrained is not None:
@@ -198,9 +212,9 @@ class GeometryTask(L.LightningModule):
                 return self._no_update()
         predictions = self(batch)
         target, valid = batch[self.target_key], batch["valid"]
-        loss = sequence_loss(
-            predictions, target, valid, gamma=self.gamma, max_magnitude=self.max_magnitude
-        )
+        loss = sequence_loss(predictions, target, valid, gamma=self.gamma,
+                             max_magnitude=self.max_magnitude,
+                             normalization=self.loss_normalization)  # fmt: skip
         size = len(batch["image1"])
         bad = NonFiniteGuard.any_rank(self._strategy(), not finite_loss(loss))
         self.nonfinite.record(bad, what="loss", step=self.global_step,
@@ -297,11 +311,18 @@ class GeometryTask(L.LightningModule):
                     "left out; set trainer.use_distributed_sampler: false (GeoViT's default) "
                     "so that each process evaluates its own EvalShardSampler shard"
                 )
-            self._metrics[name] = copy.deepcopy(self.metric_template).to(self.device)
+            template = self.set_metrics.get(name, self.metric_template)
+            self._metrics[name] = copy.deepcopy(template).to(self.device)
             try:
                 self._set_sizes[name] = len(loader.dataset)
             except TypeError:  # an iterable dataset: its size is unknown
                 self._set_sizes[name] = None
+        unused = sorted(set(self.set_metrics) - set(self._metrics))
+        if unused:
+            rank_zero_warn(
+                f"set_metrics names {unused}, which are not {stage} sets of this run "
+                f"(sets: {sorted(self._metrics)}); those metrics are not used"
+            )
         self._drawn: set[str] = set()
 
     def _step(self, batch: dict[str, Any], stage: Stage) -> None:

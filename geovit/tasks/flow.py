@@ -12,7 +12,12 @@ from geovit.viz import flow_to_rgb
 
 
 class FlowTask(GeometryTask):
-    """Optical flow estimation (see :class:`~geovit.tasks.base.GeometryTask` for arguments)."""
+    """Optical flow estimation (see :class:`~geovit.tasks.base.GeometryTask` for arguments).
+
+    Every set is evaluated with ``FlowMetrics()`` (pooled over pixels, as for Sintel) unless
+    ``set_metrics`` names it; the configs give KITTI sets
+    ``FlowMetrics(reduction={"epe": "image"})`` (RAFT's ``validate_kitti``).
+    """
 
     geometry_type = FlowGeometry
     target_key = "flow"
