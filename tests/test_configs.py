@@ -59,18 +59,17 @@ ABLATIONS = tuple(
         *(f"backbone_{b}" for b in ("random", "mvd", "internvideo", "umt", "mae", "mae_st")),
         *(f"iters_{t}" for t in ("linear", "1", "2", "6", "12")),
         *(f"size_{s}" for s in ("small", "base", "large")),
+        "decoder_raft",
         "decoder_raft_vit_context",
         "decoder_warping",
     )
 )
 TRAINER_PRESETS = ("trainer/cpu", "trainer/ddp_8gpu", "trainer/multinode", "trainer/wandb")
-#: configs that exist but cannot run yet, with the reason (they refuse to parse on purpose)
-UNAVAILABLE = {
-    "ablations/decoder_raft": (
-        "plain RAFT (CNN features and CNN context) is not a GeoViT model yet; the file "
-        "fails on purpose instead of silently training the default model"
-    ),
-}
+#: configs that exist but cannot run yet, with the reason (they refuse to parse on purpose);
+#: none at present
+UNAVAILABLE: dict[str, str] = {}
+#: configs whose network is not a GeoViT (the plain-RAFT row of the decoder ablation)
+MODEL_CLASS = {"ablations/decoder_raft": "geovit.baselines.RAFTBaseline"}
 TASK_OF_FOLDER = {"flow": "FlowTask", "stereo": "StereoTask", "depth": "DepthTask"}
 
 
@@ -172,7 +171,8 @@ def test_config_parses_with_print_config(name: str) -> None:
     )  # fmt: skip
     task = TASK_OF_FOLDER[folder]
     assert config["model"]["class_path"] == f"geovit.tasks.{task}"
-    assert config["model"]["init_args"]["model"]["class_path"] == "geovit.model.GeoViT"
+    network = MODEL_CLASS.get(name, "geovit.model.GeoViT")
+    assert config["model"]["init_args"]["model"]["class_path"] == network
     assert config["data"]["class_path"].startswith("datamodules.")
     assert config["trainer"]["use_distributed_sampler"] is False  # GeoViT's CLI default holds
 
@@ -180,14 +180,6 @@ def test_config_parses_with_print_config(name: str) -> None:
 def test_every_yaml_under_configs_is_tested() -> None:
     on_disk = {str(p.relative_to(CONFIGS).with_suffix("")) for p in CONFIGS.rglob("*.yaml")}
     assert on_disk == set(compositions()) | set(UNAVAILABLE)
-
-
-@pytest.mark.parametrize("name", sorted(UNAVAILABLE))
-def test_unavailable_config_refuses_to_run(name: str, capsys: pytest.CaptureFixture) -> None:
-    with pytest.raises(SystemExit) as stop, cli_argv():
-        main(["fit", *config_args(["flow/things", name]), "--print_config"])
-    assert stop.value.code not in (0, None)
-    assert "ablation_decoder_raft_is_not_available_yet" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("name", sorted(compositions()))

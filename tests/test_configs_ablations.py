@@ -56,6 +56,12 @@ ABLATION_CHANGES: dict[str, dict[str, Any]] = {
     "size_small": size(384, 12, 6, "s"),
     "size_base": size(768, 12, 12, "b"),
     "size_large": size(1024, 24, 16, "l"),
+    "decoder_raft": {
+        "model.init_args.model.class_path": "geovit.baselines.RAFTBaseline",
+        "model.init_args.model.init_args.iters": 12,  # RAFT's training count
+        "model.init_args.eval_iters": 32,  # RAFT's Sintel evaluation count
+        **weights(None),  # no ViT
+    },
     "decoder_raft_vit_context": {f"{HEAD}.class_path": "geovit.heads.CostVolumeHead"},
     "decoder_warping": {f"{HEAD}.class_path": "geovit.heads.RefinementHead"},
 }
@@ -155,3 +161,14 @@ def test_ablation_recipe_of_the_readme_keeps_runs_apart() -> None:
     assert config["checkpoint"]["dirpath"] == f"{own}/things/checkpoints"
     assert config["model"]["init_args"]["init_from"] == f"{own}/chairs/checkpoints/last.ckpt"
     assert dig(config, ITERS) == 12
+
+
+def test_raft_ablation_composes_after_a_vit_trainer_preset() -> None:
+    """The order decoder_raft.yaml documents: a preset with ViT options first, then the file,
+    which replaces the GeoViT block (the ViT's activation checkpointing has no RAFT analogue)."""
+    composed = parse("flow/chairs", "trainer/ddp_8gpu", "ablations/decoder_raft")
+    network = composed["model"]["init_args"]["model"]
+    assert network["class_path"] == "geovit.baselines.RAFTBaseline"
+    assert "encoder" not in network["init_args"]
+    assert total_batch(composed) == PAPER["flow/chairs"].batch
+    assert composed["trainer"]["precision"] == "bf16-mixed"

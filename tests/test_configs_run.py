@@ -1,7 +1,8 @@
 """A fast_dev_run ``geovit fit`` (``test`` for evaluation configs) of every config.
 
 The model, optimiser and trainer parts of each config really run: the ViT is shrunk to one
-block of width 32 (head sized to match), data is replaced by the synthetic DataModule of the
+block of width 32 (head sized to match; the plain-RAFT ablation runs torchvision's RAFT-large
+as configured, on 128 px images), data is replaced by the synthetic DataModule of the
 config's task, tiles are shrunk to the synthetic images, and ``pretrained`` stays as the
 config has it, pointing at a tiny fake checkpoint of the configured format under a temporary
 ``$GEOVIT_WEIGHTS``. Everything else (task, head, iterations, gamma, lr, tiling, metric) is
@@ -50,8 +51,16 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(threads)
 
 
+def is_vit(config: dict[str, Any]) -> bool:
+    """A GeoViT network (every config but the plain-RAFT ablation)."""
+    return config["model"]["init_args"]["model"]["class_path"] == "geovit.model.GeoViT"
+
+
 def synthetic_size(config: dict[str, Any]) -> int:
-    """Image side: RAFT's 4-level correlation pyramid (CostVolumeHead) needs 128 px."""
+    """Image side: RAFT's 4-level correlation pyramid (CostVolumeHead, RAFTBaseline) needs
+    128 px."""
+    if not is_vit(config):
+        return 128
     head = config["model"]["init_args"]["model"]["init_args"]["head"]["class_path"]
     return 128 if head.endswith("CostVolumeHead") else 64
 
@@ -60,11 +69,14 @@ def tiny_overrides(config: dict[str, Any], out: Path, *, keep_init_from: bool = 
     """Command-line overrides that shrink ``config`` to a seconds-long CPU run into ``out``."""
     task = TASKS[config["model"]["class_path"]]
     size = synthetic_size(config)
-    args = [
+    vit = [
         f"{NET}encoder.init_args.embed_dim", str(DIM),
         f"{NET}encoder.init_args.depth", "1",
         f"{NET}encoder.init_args.num_heads", "2",
         f"{NET}head.init_args.in_channels", str(DIM),
+    ]  # fmt: skip
+    args = [
+        *(vit if is_vit(config) else []),  # RAFT-large runs at its own (fixed) size
         "--trainer.accelerator", "cpu",
         "--trainer.devices", "1",
         "--trainer.num_nodes", "1",

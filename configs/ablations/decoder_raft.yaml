@@ -1,12 +1,32 @@
 # Ablation, decoder: plain RAFT (CNN features AND CNN context, queried cost volume), paper
-# Table 4d: 1.43 / 2.71 (Sintel train clean / final EPE, the published RAFT C+T numbers).
+# Table 4d, row "RAFT": 1.43 / 2.71 (Sintel train clean / final EPE; the paper quotes RAFT's
+# published C+T result).
 #
-# NOT AVAILABLE YET: GeoViT has no model without the video ViT. GeoViT(encoder=VideoViT, ...)
-# always runs the ViT, and CostVolumeHead (decoder_raft_vit_context.yaml) takes its context
-# from the ViT features; a CNN context encoder (RAFT's, 1/8 grid) is not wired in as a
-# GeometryTask model. This file therefore fails on purpose, so that it cannot silently train
-# the default model:
-#   error: Option 'ablation_decoder_raft_is_not_available_yet' is not accepted
-# The published number is RAFT's own C+T result (Teed & Deng 2020, Table 1), which can be
-# reproduced with RAFT's code or torchvision's raft_large, not through this config.
-ablation_decoder_raft_is_not_available_yet: true
+# The network is torchvision's raft_large architecture, randomly initialised
+# (geovit.baselines.RAFTBaseline: weights=None, no ViT, so pretrained is null), trained and
+# evaluated by the same FlowTask, sequence loss, metrics and tiling as the other two rows,
+# "under the same settings used for cross-dataset generalization" (paper section 4.1): each
+# stage's data, crop, steps, lr, gamma 0.9 and loss normalisation stay the stage's. RAFT's own
+# update counts: 12 in training (RAFT's train.py) and 32 in evaluation (RAFT's
+# validate_sintel; Table 4d reports Sintel). Needs images (and tiles) of at least 128x128.
+# Not copied from RAFT's own recipe (train_standard.sh), since the row trains on GeoViT's:
+# C at lr 4e-4, batch 12, 100K steps; T at lr 1.25e-4, batch 6, 400x720, 100K steps; gamma 0.8.
+# RAFT keeps its BatchNorm layers (context encoder) frozen after C (freeze_bn): the T run adds
+# --model.init_args.model.init_args.freeze_batch_norm true.
+#
+# Compose it AFTER the stage config, on both stages (given first, the stage's model block
+# would reset it); a trainer preset that sets ViT options (trainer/ddp_8gpu.yaml,
+# trainer/multinode.yaml: encoder activation checkpointing) goes BEFORE this file, which then
+# replaces the whole GeoViT model block:
+#   geovit fit --config configs/flow/chairs.yaml --config configs/ablations/decoder_raft.yaml
+#   geovit fit --config configs/flow/things.yaml --config configs/ablations/decoder_raft.yaml \
+#       --model.init_args.model.init_args.freeze_batch_norm true
+# plus the output-folder and init_from overrides that keep the pair apart from the default
+# run (configs/README.md, "Ablations"); evaluate with configs/flow/eval_cross_dataset.yaml.
+model:
+  init_args:
+    pretrained: null
+    eval_iters: 32
+    model:
+      class_path: geovit.baselines.RAFTBaseline
+      init_args: {iters: 12}

@@ -37,7 +37,8 @@ from torch import Tensor
 from torch.utils.data import DistributedSampler
 from torchmetrics import Metric
 
-from geovit.backbones import load_pretrained
+from geovit.backbones import VideoViT, load_pretrained
+from geovit.baselines import RAFTBaseline
 from geovit.geometry import Cameras, Geometry
 from geovit.losses import Normalization, sequence_loss
 from geovit.model import GeoViT
@@ -69,7 +70,8 @@ class GeometryTask(L.LightningModule):
     """Training and evaluation of a :class:`~geovit.model.GeoViT` for one task.
 
     Args:
-        model: the network (encoder, head, geometry, iterations).
+        model: the network (encoder, head, geometry, iterations), or the plain-RAFT
+            baseline of the decoder ablation (:class:`~geovit.baselines.RAFTBaseline`).
         lr: peak learning rate of the one-cycle schedule.
         weight_decay: AdamW weight decay.
         warmup: fraction of the steps spent warming up (``pct_start``; RAFT 0.05).
@@ -116,7 +118,7 @@ class GeometryTask(L.LightningModule):
     def __init__(
         self,
         *,
-        model: GeoViT,
+        model: GeoViT | RAFTBaseline,
         lr: float = 1e-4,
         weight_decay: float = 1e-4,
         warmup: float = 0.05,
@@ -157,6 +159,11 @@ class GeometryTask(L.LightningModule):
         if loss_normalization not in ("valid", "all"):
             raise ValueError(
                 f"{name}: loss_normalization must be 'valid' or 'all', got {loss_normalization!r}"
+            )
+        if pretrained is not None and not isinstance(getattr(model, "encoder", None), VideoViT):
+            raise ValueError(
+                f"{name}: pretrained loads video-ViT weights into model.encoder, and a "
+                f"{type(model).__name__} has no ViT encoder; set pretrained: null"
             )
         self.save_hyperparameters(ignore=["model", "metric", "set_metrics"])
         self.model = model
