@@ -12,6 +12,7 @@ from geovit.ops import (
     flow_to_disparity,
     reproject,
 )
+from geovit.ops.geometry import inverse_depth_to_flow
 
 FOCAL, HEIGHT, WIDTH = 50.0, 12, 16
 
@@ -212,3 +213,45 @@ def test_depth_to_flow_rejects_bad_shapes(field_shape, k_shape, t_shape) -> None
 def test_flow_to_depth_rejects_one_channel() -> None:
     with pytest.raises(ValueError, match=r"flow_to_depth expects a \(B,2,H,W\)"):
         flow_to_depth(torch.zeros(1, 1, 4, 4), intrinsics(), intrinsics(), torch.eye(4)[None])
+
+
+def test_inverse_depth_flow_is_the_depth_flow_of_its_reciprocal() -> None:
+    generator = torch.Generator().manual_seed(2)
+    t = pose(random_rotation(2, 0.05, generator), torch.tensor([0.3, -0.1, 0.2]).repeat(2, 1))
+    k1, k2 = intrinsics(2), intrinsics(2, focal=60.0)
+    depth = torch.rand(2, 1, HEIGHT, WIDTH, generator=generator) * 9 + 1
+    expected, expected_valid = depth_to_flow(depth, k1, k2, t)
+    flow, valid = inverse_depth_to_flow(1 / depth, k1, k2, t)
+    assert torch.equal(valid, expected_valid) and bool(valid.all())
+    torch.testing.assert_close(flow, expected, rtol=0, atol=1e-4)
+
+
+def test_zero_inverse_depth_is_a_point_at_infinity() -> None:
+    """w = 0 moves a pixel by the rotation alone (what any depth gives without translation),
+    and the flow is continuous there; negative or non-finite w is unknown."""
+    generator = torch.Generator().manual_seed(3)
+    rotation = random_rotation(1, 0.05, generator)
+    t = pose(rotation, torch.tensor([0.4, 0.1, -0.2]))
+    rotation_only, _ = depth_to_flow(
+        torch.full((1, 1, HEIGHT, WIDTH), 3.0),
+        intrinsics(),
+        intrinsics(),
+        pose(rotation, torch.zeros(3)),
+    )
+    inverse = torch.zeros(1, 1, HEIGHT, WIDTH)
+    flow, valid = inverse_depth_to_flow(inverse, intrinsics(), intrinsics(), t)
+    assert bool(valid.all())
+    torch.testing.assert_close(flow, rotation_only, rtol=0, atol=1e-4)
+    near, _ = inverse_depth_to_flow(inverse + 1e-6, intrinsics(), intrinsics(), t)
+    torch.testing.assert_close(near, flow, rtol=0, atol=1e-3)
+    inverse[..., 0, :3] = torch.tensor([-0.1, float("nan"), float("inf")])
+    flow, valid = inverse_depth_to_flow(inverse, intrinsics(), intrinsics(), t)
+    assert not bool(valid[..., 0, :3].any()) and bool(valid[..., 0, 3:].all())
+    assert torch.equal(flow[..., 0, :3], torch.zeros(1, 2, 3))
+
+
+def test_inverse_depth_to_flow_rejects_two_channels() -> None:
+    with pytest.raises(ValueError, match=r"inverse_depth_to_flow expects a \(B,1,H,W\)"):
+        inverse_depth_to_flow(
+            torch.zeros(1, 2, 4, 4), intrinsics(), intrinsics(), torch.eye(4)[None]
+        )

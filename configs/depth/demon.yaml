@@ -1,7 +1,14 @@
 # Two-view depth: the union of the DeMoN training sets RGBD-SLAM + SUN3D + Scenes11, 100K
 # steps, batch 8, crop 448x576, peak lr 2.5e-5, T = 1, gamma = 0.9 (paper, section 4.3;
-# REFERENCE.md section 1, Depth). Depth is converted to pixel displacement with the cameras
-# for the warp (DepthGeometry); the head predicts 1 channel in depth units (no value scaling).
+# REFERENCE.md section 1, Depth). Parameterisation, the paper's (section 3.3): "we first
+# convert the depth representation to pixel displacement using camera parameters, and convert
+# the prediction results back to depth". So DepthGeometry's parameterisation: displacement:
+# the head estimates the 2-channel flow to view 2 in pixels (scale_values: true, the flow
+# head's shape, so a flow checkpoint initialises it unchanged), which warps image 2 directly;
+# the loss compares it with the flow of the ground-truth depth (through the cameras); the
+# reported and evaluated depth is triangulated from it with the cameras (0 = unknown where
+# the parallax is under min_parallax px). inverse_depth and depth (1 channel, scale_values:
+# false) are the alternatives; README "Depth parameterisation" has the measured comparison.
 # NOT GIVEN in the paper, our choices: the initialisation (the MAE_st ViT-L weights, as flow
 # stage C) and the augmentation (DepthAugmentor's defaults: scale 2^U(-0.2, 0.4), colour
 # jitter, no eraser or flip, cameras kept exact).
@@ -49,9 +56,10 @@ model:
           init_args: {embed_dim: 1024, depth: 24, num_heads: 16, patch_size: 16}
         head:
           class_path: geovit.heads.RefinementHead
-          init_args: {in_channels: 1024, out_channels: 1, factor: 16, scale_values: false}
+          init_args: {in_channels: 1024, out_channels: 2, factor: 16, scale_values: true}
         geometry:
           class_path: geovit.geometry.DepthGeometry
+          init_args: {parameterisation: displacement, min_parallax: 1.0e-3}
 data:
   class_path: datamodules.DepthDataModule
   init_args:

@@ -1,7 +1,9 @@
 # Two-view depth evaluation on the DeMoN test sets RGBD-SLAM, SUN3D and Scenes11: Abs Rel,
 # Sq Rel, RMSE, RMSE log (and a1-a3) on 0.5-10 m, averaged per image as DeMoN and unimatch do
 # (paper, section 4.3 and Table 6; REFERENCE.md sections 1 and 8). No tiling: tiles would need
-# their own principal points (DepthTask refuses it). Composed on the stage config:
+# their own principal points (DepthTask refuses it). The model, and with it the depth
+# parameterisation (displacement: the depth reported is triangulated from the estimated flow
+# with the cameras, as the paper's section 3.3), comes from the stage config it composes on:
 #
 #   geovit test --config configs/depth/demon.yaml --config configs/depth/eval_demon.yaml
 #

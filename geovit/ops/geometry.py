@@ -160,6 +160,42 @@ def depth_to_flow(
     return flow, projected.valid
 
 
+def inverse_depth_to_flow(
+    inverse_depth: Tensor, k1: Tensor, k2: Tensor, t_1to2: Tensor, *, eps: float = 1e-6
+) -> tuple[Tensor, Tensor]:
+    """Flow from view 1 to view 2 induced by view-1 *inverse* depth ``w = 1 / depth``.
+
+    A pixel with depth ``d`` lands at homogeneous ``d a + b`` (see :func:`reproject`), the same
+    point as ``a + w b``, which stays finite at ``w = 0``: a point at infinity, whose flow is
+    the one the rotation alone induces. So unlike :func:`depth_to_flow` of ``1 / w``, the flow
+    is continuous through ``w = 0``.
+
+    Args:
+        inverse_depth: ``(B,1,H,W)`` in 1 / depth units; ``< 0`` or non-finite = unknown.
+        k1, k2: ``(B,3,3)`` intrinsics; t_1to2: ``(B,4,4)`` camera-1 to camera-2 transform.
+        eps: points with ``a_z + w b_z <= eps`` (camera-2 depth over camera-1 depth: the point
+            lies behind or on camera 2) are invalid.
+
+    Returns:
+        ``(flow, valid)``: float32 flow ``(B,2,H,W)``, 0 where invalid, and ``(B,1,H,W)`` bool.
+        For ``w > 0`` it equals ``depth_to_flow(1 / w)``.
+    """
+    _check_geometry("inverse_depth_to_flow", inverse_depth, 1, k1, k2, t_1to2)
+    b, _, h, w = inverse_depth.shape
+    with torch.autocast(device_type=inverse_depth.device.type, enabled=False):
+        a, offset, pixels = _epipolar_terms(k1, k2, t_1to2, h, w)
+        inverse = inverse_depth.float().reshape(b, 1, h * w)  # (B,1,N)
+        known = torch.isfinite(inverse) & (inverse >= 0)
+        inverse = torch.where(known, inverse, torch.zeros_like(inverse))
+        moved = a + inverse * offset  # (B,3,N) homogeneous pixel in view 2, z = z2 / d
+        ratio = moved[:, 2:]  # (B,1,N)
+        valid = known & (ratio > eps) & torch.isfinite(moved).all(dim=1, keepdim=True)
+        safe = torch.where(valid, ratio, torch.ones_like(ratio))
+        flow = moved[:, :2] / safe - pixels  # (B,2,N)
+        flow = torch.where(valid, flow, torch.zeros_like(flow))
+    return flow.reshape(b, 2, h, w), valid.reshape(b, 1, h, w)
+
+
 def flow_to_depth(
     flow: Tensor, k1: Tensor, k2: Tensor, t_1to2: Tensor, *, min_parallax: float = 1e-3
 ) -> tuple[Tensor, Tensor]:

@@ -144,6 +144,13 @@ class GeometryTask(L.LightningModule):
             raise ValueError(f"{name}: eval_iters must be >= 1, got {eval_iters}")
         if (tile_size is None) != (tile_stride is None):
             raise ValueError(f"{name}: give both tile_size and tile_stride, or neither")
+        head_scales = getattr(model.head, "scale_values", model.geometry.scale_values)
+        if head_scales != model.geometry.scale_values:
+            raise ValueError(
+                f"{name}: head scale_values={head_scales}, but the {model.geometry!r} estimate "
+                f"is {'in pixels' if model.geometry.scale_values else 'not in pixels'}: set "
+                f"the head's scale_values to {model.geometry.scale_values}"
+            )
         if tile_size is not None and not self.supports_tiling:
             raise ValueError(f"{name}: tiled inference is not supported (tile_size)")
         self.save_hyperparameters(ignore=["model", "metric"])
@@ -197,7 +204,9 @@ class GeometryTask(L.LightningModule):
             if batch["skip_step"]:  # a rank's batch lost every sample: all ranks skip the update
                 return self._no_update()
         predictions = self(batch)
-        target, valid = batch[self.target_key], batch["valid"]
+        target, valid = self.model.geometry.loss_target(  # e.g. depth -> displacement
+            batch[self.target_key], batch["valid"], self.cameras(batch)
+        )
         loss = sequence_loss(
             predictions, target, valid, gamma=self.gamma, max_magnitude=self.max_magnitude
         )
@@ -273,11 +282,13 @@ class GeometryTask(L.LightningModule):
 
     @torch.no_grad()
     def infer(self, batch: dict[str, Any]) -> Tensor:
-        """Final prediction ``(B,D,H,W)`` with the evaluation settings (tiling, iters)."""
+        """Final prediction ``(B,D,H,W)`` with the evaluation settings (tiling, iters), as the
+        geometry reports it (depth for every depth parameterisation)."""
         options = {"iters": self.eval_iters, "adaptive_stop": self.adaptive_stop}
         if self.tiler is None:
-            return self.model(batch["image1"], batch["image2"],
-                              cameras=self.cameras(batch), **options)[-1]  # fmt: skip
+            cameras = self.cameras(batch)
+            output = self.model(batch["image1"], batch["image2"], cameras=cameras, **options)
+            return self.model.geometry.report(output[-1], cameras)  # e.g. flow -> depth
         return self.tiler(
             lambda a, b: self.model(a, b, **options)[-1], batch["image1"], batch["image2"]
         )
