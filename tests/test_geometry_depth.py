@@ -20,12 +20,12 @@ from datamodules import SyntheticDepthDataModule
 from datamodules.synthetic import SyntheticDepth
 from geovit.backbones import VideoViT
 from geovit.factory import build_head
-from geovit.geometry import Cameras, DepthGeometry
+from geovit.geometry import Cameras, DepthGeometry, FlowGeometry
 from geovit.heads import RefinementHead
 from geovit.losses import sequence_loss
 from geovit.model import GeoViT
 from geovit.ops import depth_to_flow, flow_to_depth
-from geovit.tasks import DepthTask
+from geovit.tasks import DepthTask, FlowTask
 
 PARAMETERISATIONS = ("displacement", "inverse_depth", "depth")
 #: (channels, scale_values) of each parameterisation's estimate
@@ -172,15 +172,25 @@ def test_cameras_are_required_and_options_checked() -> None:
         )
 
 
-def test_a_head_in_the_wrong_units_is_refused() -> None:
-    geometry = DepthGeometry(parameterisation="displacement")
-    head = RefinementHead(in_channels=32, out_channels=2, factor=16, scale_values=False)
+@pytest.mark.parametrize("task", ["depth_displacement", "depth", "flow"])
+def test_a_head_in_the_wrong_units_is_refused(task: str) -> None:
+    """A head that scales its updates by the patch size must match an estimate in pixels
+    (and one that does not, an estimate in depth units)."""
+    if task == "flow":
+        geometry = FlowGeometry()
+    else:
+        parameterisation = "displacement" if task == "depth_displacement" else "depth"
+        geometry = DepthGeometry(parameterisation=parameterisation)
+    scales = not geometry.scale_values
+    head = RefinementHead(in_channels=32, out_channels=geometry.channels, factor=16,
+                          scale_values=scales)  # fmt: skip
     model = GeoViT(encoder=VideoViT(embed_dim=32, depth=1, num_heads=2), head=head,
                    geometry=geometry)  # fmt: skip
+    task_cls = FlowTask if task == "flow" else DepthTask
     with pytest.raises(
-        ValueError, match="head scale_values=False.*set the head's scale_values to True"
+        ValueError, match=f"head scale_values={scales}.*scale_values to {not scales}"
     ):
-        DepthTask(model=model)
+        task_cls(model=model)
 
 
 @pytest.mark.parametrize("parameterisation", PARAMETERISATIONS)
@@ -223,6 +233,7 @@ def _configured_model(*files: str, subcommand: str) -> GeoViT:
     return parser.instantiate(parser.parse_object({"net": net})).net
 
 
+@pytest.mark.slow  # parses the config through the CLI
 @pytest.mark.parametrize(
     ("files", "subcommand"),
     [(("depth/demon",), "fit"), (("depth/demon", "depth/eval_demon"), "test")],
@@ -235,8 +246,9 @@ def test_depth_configs_estimate_displacement_and_report_depth(
     torch.manual_seed(0)
     model = _configured_model(*files, subcommand=subcommand)
     geometry = model.geometry
-    assert isinstance(geometry, DepthGeometry) and geometry.parameterisation == "displacement"
-    assert geometry.channels == 2 and model.head.out_channels == 2 and model.head.scale_values
+    assert isinstance(geometry, DepthGeometry) and geometry.channels == 2
+    assert model.head.out_channels == 2 and model.head.scale_values
+    assert geometry.parameterisation == "displacement"
     task = DepthTask(model=model).eval()
     outputs = model(batch["image1"], batch["image2"], cameras=cameras_of(batch))
     assert outputs[-1].shape == (4, 2, *SIZE)
