@@ -100,3 +100,35 @@ def test_a_nonfinite_gradient_drops_the_update() -> None:
         parameter.grad = torch.ones_like(parameter)
     task.on_before_optimizer_step(torch.optim.SGD(task.parameters(), lr=1.0))
     assert all(p.grad is not None for p in task.parameters()) and task.nonfinite.consecutive == 0
+
+
+def test_a_skipped_ddp_step_under_a_grad_scaler_leaves_the_weights(monkeypatch) -> None:
+    """16-mixed (precision: auto on V100/T4) under DDP: a GradScaler refuses a step without
+    gradients, so the skip value is a NaN through every weight; the scaler must skip the
+    AdamW step (weights and moments unchanged), lower its scale, and not count a second,
+    gradient fault for the same step."""
+    task = FlowTask(model=build_geovit("flow", **TINY, iters=1))
+    scaler = torch.amp.GradScaler("cpu", init_scale=1024.0)
+    monkeypatch.setattr(task, "_strategy", lambda: type("DDP", (), {"world_size": 2})())
+    monkeypatch.setattr(task, "_grad_scaler", lambda: scaler)
+    optimizer = torch.optim.AdamW(task.parameters(), lr=1e-3)
+    before = {k: v.clone() for k, v in task.state_dict().items()}
+
+    loss = task._no_update()
+    scaler.scale(loss).backward()
+    trainable = [p for p in task.parameters() if p.requires_grad]
+    assert all(p.grad is not None for p in trainable)  # every weight has a gradient to check
+    scaler.unscale_(optimizer)
+    task.on_before_optimizer_step(optimizer)
+    assert task.nonfinite.total == 0  # the skip is counted once, where it was decided
+    scaler.step(optimizer)  # no "No inf checks were recorded for this optimizer"
+    scaler.update()
+    assert scaler.get_scale() == 512.0
+    assert not optimizer.state  # AdamW never stepped: no moments
+    after = task.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    # with no scaler (32-true, bf16-mixed) it is the unconnected zero: no gradients at all
+    monkeypatch.setattr(task, "_grad_scaler", lambda: None)
+    task.zero_grad(set_to_none=True)
+    task._no_update().backward()
+    assert all(p.grad is None for p in task.parameters())

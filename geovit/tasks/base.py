@@ -250,14 +250,32 @@ class GeometryTask(L.LightningModule):
         """What ``training_step`` returns for a step that must not change the weights (taken
         by every rank together). One process: None, so Lightning skips backward and the step.
         Lightning refuses None under DDP, so there: a zero connected to no weight, which
-        leaves every gradient None and AdamW changes nothing (a 16-mixed GradScaler would
-        refuse it; the configs use bf16-mixed or 32-true)."""
+        leaves every gradient None and AdamW changes nothing. Under a GradScaler (16-mixed,
+        what ``precision: auto`` picks on V100/T4) a step without gradients is refused ("No
+        inf checks were recorded"), so there the value is a NaN reaching every trainable
+        weight: the scaler finds it, skips the step and lowers its scale, as for any
+        overflow."""
         if getattr(self._strategy(), "world_size", 1) == 1:
             return None
+        if self._grad_scaler() is not None:
+            self._scaler_skips = True
+            weights = [p.reshape(-1)[:1] for p in self.parameters() if p.requires_grad]
+            return torch.cat(weights).sum() * float("nan")
         return torch.zeros((), device=self.device, requires_grad=True)
+
+    def _grad_scaler(self) -> Any:
+        """The precision plugin's GradScaler (16-mixed), else None."""
+        try:
+            plugin = self.trainer.precision_plugin
+        except RuntimeError:  # not attached to a Trainer
+            return None
+        return getattr(plugin, "scaler", None)
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """A non-finite gradient (with a finite loss) skips the update the same way."""
+        if getattr(self, "_scaler_skips", False):
+            self._scaler_skips = False  # _no_update's NaN: the GradScaler skips this step
+            return
         if all(p.grad is None for p in self.parameters()):
             return  # the loss was already found non-finite: no backward ran
         bad = NonFiniteGuard.any_rank(self._strategy(), not finite_gradients(self))
