@@ -5,9 +5,13 @@ At step ``t`` (paper, Eq. 1)::
     delta_t = F_dec(F_enc(I1, warp(I2, g_{t-1})), g_{t-1})
     g_t     = g_{t-1} + delta_t,          g_0 = 0
 
-The estimate is detached between steps (RAFT), so each step learns the
-residual from the current warp. Inputs are padded to a multiple of the patch
-size (replicate) and every prediction is cropped back.
+Gradients are cut between steps as in RAFT (``coords1 = coords1.detach()`` at
+the top of every update): the estimate ``g_{t-1}`` is detached before it warps
+image 2, enters the head and is added to, so the loss of step ``t`` reaches the
+encoder and head only through step ``t``'s own pass, never through an earlier
+step's update. The head's recurrent state (the ConvGRU hidden state) keeps its
+graph across steps, as RAFT keeps ``net``'s. Inputs are padded to a multiple of
+the patch size (replicate) and every prediction is cropped back.
 """
 
 from __future__ import annotations
@@ -118,6 +122,9 @@ class GeoViT(nn.Module):
         features = None
         self.last_steps = 0
         for step in range(steps):
+            # RAFT: cut the graph at the top of each step, before the warp, the head and the sum
+            # use g_{t-1}: nothing of step t back-propagates into delta_{t-1} (module docstring)
+            estimate = estimate.detach()
             if features is None or self.head.warps_target:
                 flow = self.geometry.to_flow(estimate, cameras)  # [B, 2, H, W]
                 warped, _ = warp(image2, flow)
@@ -126,7 +133,7 @@ class GeoViT(nn.Module):
                 state = self.head.init_state(features, image1, image2)
             low = self.geometry.downsample(estimate, factor)  # [B, D, H/p, W/p]
             delta, state = self.head(features, low, state)  # delta: [B, D, H, W]
-            estimate = self.geometry.update(estimate.detach(), delta.float())
+            estimate = self.geometry.update(estimate, delta.float())
             predictions.append(self.geometry.output(padder.unpad(estimate),
                                                     training=self.training))  # fmt: skip
             self.last_steps = step + 1

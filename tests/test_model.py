@@ -48,7 +48,7 @@ def test_shapes_steps_and_gradients_at_sizes_not_divisible_by_16(task: str, head
     assert any(g is not None and g.abs().sum() > 0 for g in head_grads)
 
 
-def test_first_warp_is_the_identity_and_estimate_is_detached() -> None:
+def test_first_warp_is_the_identity() -> None:
     torch.manual_seed(0)
     model = build_geovit("flow", **TINY, iters=2)
     seen: list[tuple[torch.Tensor, torch.Tensor]] = []
@@ -58,6 +58,50 @@ def test_first_warp_is_the_identity_and_estimate_is_detached() -> None:
     first_source, first_target = seen[0]
     assert torch.equal(first_target, first_source)  # g_0 = 0: warp(I2, 0) is exactly I2
     assert not torch.equal(seen[1][1], seen[0][1])  # step 2 sees I2 warped by g_1
+
+
+def rollout_with_updates(task: str, head: str, iters: int = 3):
+    """A tiny model's predictions and the ``delta`` every head call returned, in step order."""
+    torch.manual_seed(0)
+    model = build_geovit(task, **TINY, head=head, iters=iters)
+    if head == "linear":  # zero-initialised: its delta would not depend on its input at all
+        torch.nn.init.normal_(model.head.proj.weight, std=0.02)
+    calls: list[tuple[torch.Tensor, object]] = []  # (delta, new state) per step
+    model.head.register_forward_hook(lambda _, __, out: calls.append(out))
+    size = (128, 128) if head == "cost_volume" else (32, 48)  # RAFT's pyramid needs >= 128 px
+    image1, image2 = torch.rand(1, 3, *size), torch.rand(1, 3, *size)
+    predictions = run(model, task, image1, image2)
+    assert len(calls) == len(predictions) == iters
+    return predictions, calls
+
+
+def gradient(output: torch.Tensor, wrt: torch.Tensor) -> torch.Tensor:
+    """d(sum of output x fixed random weights)/d wrt; zeros where wrt is not in the graph."""
+    weights = torch.randn(output.shape, generator=torch.Generator().manual_seed(1))
+    (grad,) = torch.autograd.grad((output * weights).sum(), wrt, retain_graph=True,
+                                  allow_unused=True, materialize_grads=True)  # fmt: skip
+    return grad
+
+
+@pytest.mark.parametrize(("task", "head"), CASES)
+def test_step_k_prediction_has_exactly_zero_gradient_into_step_k_minus_1_update(
+    task: str, head: str
+) -> None:
+    # RAFT detaches the estimate at the top of every step: g_k = g_{k-1}.detach() + delta_k, and
+    # the warp and the head see g_{k-1} detached too, so delta_{k-1} gets no gradient from g_k
+    predictions, calls = rollout_with_updates(task, head)
+    for k in (1, 2):
+        own = gradient(predictions[k], calls[k][0])
+        assert own.abs().sum() > 0  # the step's own update does reach its prediction
+        earlier = gradient(predictions[k], calls[k - 1][0])
+        assert torch.equal(earlier, torch.zeros_like(earlier)), f"step {k} -> update {k - 1}"
+
+
+def test_refinement_hidden_state_keeps_its_graph_across_steps() -> None:
+    # RAFT keeps the GRU hidden state's graph (only the flow is detached); so does GeoViT
+    predictions, calls = rollout_with_updates("flow", "refinement")
+    hidden = calls[0][1].hidden  # the hidden state step 1 hands to step 2
+    assert gradient(predictions[1], hidden).abs().sum() > 0
 
 
 def test_iters_at_inference_and_adaptive_stop() -> None:
