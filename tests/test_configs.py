@@ -51,7 +51,7 @@ DEMOS = (
     "demo/depth_synthetic",
 )
 #: demo ablation heads, composed on the flow demo
-DEMO_HEADS = ("demo/heads/linear", "demo/heads/warping")
+DEMO_HEADS = ("demo/heads/linear", "demo/heads/warping", "demo/heads/warping_context_corr")
 #: C+T ablations, composed on the T stage here (and on C too in test_configs_paper.py)
 ABLATIONS = tuple(
     f"ablations/{name}"

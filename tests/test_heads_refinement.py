@@ -1,5 +1,6 @@
-"""RefinementHead and its parts: shapes, closed-form outputs, GRU equations, state, gradients,
-autocast, injected parts and the analytic parameter count."""
+"""RefinementHead and its parts: the two input wirings (the paper's and context_corr), shapes,
+closed-form outputs, GRU equations, state, gradients, autocast, injected parts and the analytic
+parameter count."""
 
 from __future__ import annotations
 
@@ -31,37 +32,105 @@ def inputs(
     return features, estimate, image
 
 
-def make_head(out_channels: int = 2, factor: int = 8, scale_values: bool = True) -> RefinementHead:
+WIRINGS = ("paper", "context_corr")
+
+
+def make_head(
+    out_channels: int = 2, factor: int = 8, scale_values: bool = True, wiring: str = "paper"
+) -> RefinementHead:
     torch.manual_seed(0)
     return RefinementHead(
-        in_channels=CHANNELS, out_channels=out_channels, factor=factor, scale_values=scale_values
+        in_channels=CHANNELS,
+        out_channels=out_channels,
+        factor=factor,
+        scale_values=scale_values,
+        inputs=wiring,
     )
 
 
+def test_the_paper_wiring_is_the_default() -> None:
+    head = RefinementHead(in_channels=CHANNELS)
+    assert head.inputs == "paper"
+    assert head.motion_encoder.in_channels is None and head.motion_encoder.feature_branch is None
+
+
+@pytest.mark.parametrize("wiring", WIRINGS)
 @pytest.mark.parametrize("factor", [8, 16])
 @pytest.mark.parametrize("out_channels", [1, 2])
-def test_refinement_head_shapes_on_odd_grid(factor: int, out_channels: int) -> None:
-    head = make_head(out_channels, factor)
+def test_refinement_head_shapes_on_odd_grid(factor: int, out_channels: int, wiring: str) -> None:
+    head = make_head(out_channels, factor, wiring=wiring)
     features, estimate, image = inputs(out_channels, factor)
     state = head.init_state(features, image, image)
-    assert state.hidden.shape == (2, 128, *GRID) and state.context.shape == (2, 128, *GRID)
+    assert state.hidden.shape == (2, 128, *GRID)
+    if wiring == "paper":
+        assert state.context is None
+    else:
+        assert state.context.shape == (2, 128, *GRID)
     delta, new_state = head(features, estimate, state)
     assert delta.shape == (2, out_channels, GRID[0] * factor, GRID[1] * factor)
     assert isinstance(new_state, RefinementState) and new_state.hidden.shape == state.hidden.shape
     assert head.warps_target and head.out_channels == out_channels and head.factor == factor
 
 
-def test_init_state_is_tanh_hidden_and_relu_context_of_one_projection() -> None:
-    head = make_head()
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_init_state_is_tanh_hidden_and_relu_context_of_one_projection(wiring: str) -> None:
+    head = make_head(wiring=wiring)
     features, _, image = inputs(2, 8)
     state = head.init_state(features, image, image)
     projected = F.conv2d(features, head.context_proj.weight, head.context_proj.bias)
     torch.testing.assert_close(state.hidden, torch.tanh(projected[:, :128]))
-    torch.testing.assert_close(state.context, torch.relu(projected[:, 128:]))
+    if wiring == "paper":
+        assert state.context is None  # the source input comes from each step's own features
+    else:
+        torch.testing.assert_close(state.context, torch.relu(projected[:, 128:]))
 
 
-def test_zero_flow_head_output_weights_give_zero_delta() -> None:
+def gru_inputs(head: RefinementHead) -> list[torch.Tensor]:
+    """Collects the input x of every ``head.gru(h, x)`` call."""
+    seen: list[torch.Tensor] = []
+    head.gru.register_forward_pre_hook(lambda _, args: seen.append(args[1]))
+    return seen
+
+
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_gru_input_is_the_wirings_source_and_motion_features(wiring: str) -> None:
+    # paper: x_t = [relu(P_c(features_t)), motion(g_{t-1})], with this step's features;
+    # context_corr: x_t = [relu(P_c(features_1)), motion(g_{t-1}, features_t)]
+    head = make_head(wiring=wiring)
+    seen = gru_inputs(head)
+    features1, estimate, image = inputs(2, 8, seed=0)
+    features2, _, _ = inputs(2, 8, seed=1)  # step 2 re-encodes the re-warped pair
+    state = head.init_state(features1, image, image)
+    _, state = head(features1, estimate, state)
+    head(features2, estimate, state)
+    context = F.conv2d(features1, head.context_proj.weight[128:], head.context_proj.bias[128:])
+    for step, features in enumerate((features1, features2)):
+        projected = F.conv2d(features, head.context_proj.weight, head.context_proj.bias)
+        if wiring == "paper":
+            expected = [torch.relu(projected[:, 128:]), head.motion_encoder(estimate)]
+        else:
+            expected = [torch.relu(context), head.motion_encoder(estimate, features)]
+        torch.testing.assert_close(seen[step], torch.cat(expected, dim=1), rtol=0, atol=1e-6)
+
+
+def test_paper_wiring_sees_features_only_through_the_source_input() -> None:
+    # the paper's motion encoder takes the previous estimate only: with the source half of the
+    # projection zeroed, the update no longer depends on this step's features at all
     head = make_head()
+    with torch.no_grad():
+        head.context_proj.weight[128:].zero_()
+        head.context_proj.bias[128:].zero_()
+    features, estimate, image = inputs(2, 8, seed=0)
+    other, _, _ = inputs(2, 8, seed=1)
+    state = head.init_state(features, image, image)
+    assert torch.equal(head(features, estimate, state)[0], head(other, estimate, state)[0])
+    assert not torch.equal(head(features, 2 * estimate, state)[0], head(features, estimate,
+                                                                        state)[0])  # fmt: skip
+
+
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_zero_flow_head_output_weights_give_zero_delta(wiring: str) -> None:
+    head = make_head(wiring=wiring)
     torch.nn.init.zeros_(head.flow_head.conv2.weight)
     torch.nn.init.zeros_(head.flow_head.conv2.bias)
     features, estimate, image = inputs(2, 8)
@@ -88,8 +157,9 @@ def test_constant_update_with_uniform_mask_is_convex_upsampled_by_factor(
     torch.testing.assert_close(delta, want, rtol=1e-6, atol=0)
 
 
-def test_state_is_carried_between_steps() -> None:
-    head = make_head()
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_state_is_carried_between_steps(wiring: str) -> None:
+    head = make_head(wiring=wiring)
     features, estimate, image = inputs(2, 8)
     state0 = head.init_state(features, image, image)
     delta1, state1 = head(features, estimate, state0)
@@ -101,9 +171,10 @@ def test_state_is_carried_between_steps() -> None:
     assert not torch.allclose(delta2, delta1, atol=1e-4)
 
 
-def test_gradients_reach_every_parameter_in_a_two_step_rollout() -> None:
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_gradients_reach_every_parameter_in_a_two_step_rollout(wiring: str) -> None:
     factor = 8
-    head = make_head(factor=factor)
+    head = make_head(factor=factor, wiring=wiring)
     features, estimate, image = inputs(2, factor)
     target = torch.randn(2, 2, 24, 40, generator=torch.Generator().manual_seed(3))
     state = head.init_state(features, image, image)
@@ -187,16 +258,20 @@ def conv_params(c_in: int, c_out: int, kh: int, kw: int) -> int:
     return c_in * c_out * kh * kw + c_out  # weight + bias
 
 
+@pytest.mark.parametrize("wiring", WIRINGS)
 @pytest.mark.parametrize(("out_channels", "factor"), [(2, 16), (1, 16), (2, 8)])
-def test_parameter_count_matches_layer_sizes_for_vit_large(out_channels: int, factor: int) -> None:
+def test_parameter_count_matches_layer_sizes_for_vit_large(
+    out_channels: int, factor: int, wiring: str
+) -> None:
     c, hid, ctx, d = 1024, 128, 128, out_channels
+    corr = wiring == "context_corr"  # RAFT's correlation branch on the features
     expected = (
         conv_params(c, hid + ctx, 1, 1)  # context projection: 1x1 1024 -> 128 + 128
-        + conv_params(c, 256, 1, 1)  # motion encoder, feature branch 1x1 -> 256
-        + conv_params(256, 192, 3, 3)  # ... 3x3 -> 192
+        + corr * conv_params(c, 256, 1, 1)  # motion encoder, feature branch 1x1 -> 256
+        + corr * conv_params(256, 192, 3, 3)  # ... 3x3 -> 192
         + conv_params(d, 128, 7, 7)  # estimate branch 7x7 D -> 128
         + conv_params(128, 64, 3, 3)  # ... 3x3 -> 64
-        + conv_params(192 + 64, 128 - d, 3, 3)  # joint 3x3 -> 128 - D (+ D estimate = 128)
+        + conv_params(corr * 192 + 64, 128 - d, 3, 3)  # joint 3x3 -> 128 - D (+ D = 128)
         + 3 * conv_params(hid + ctx + 128, hid, 1, 5)  # GRU horizontal z, r, q
         + 3 * conv_params(hid + ctx + 128, hid, 5, 1)  # GRU vertical z, r, q
         + conv_params(hid, 256, 3, 3)  # flow head 3x3 -> 256
@@ -204,17 +279,20 @@ def test_parameter_count_matches_layer_sizes_for_vit_large(out_channels: int, fa
         + conv_params(hid, 256, 3, 3)  # mask head 3x3 -> 256
         + conv_params(256, 9 * factor * factor, 1, 1)  # ... 1x1 -> 9 factor^2
     )
-    head = RefinementHead(in_channels=c, out_channels=d, factor=factor)
+    head = RefinementHead(in_channels=c, out_channels=d, factor=factor, inputs=wiring)
     assert sum(p.numel() for p in head.parameters()) == expected
-    if (d, factor) == (2, 16):
-        assert expected == 4_006_656  # the number the model issue reports for ViT-L
+    if (d, factor) == (2, 16):  # context_corr: the number the model issue reports for ViT-L
+        assert expected == {"context_corr": 4_006_656, "paper": 3_083_968}[wiring]
 
 
-def test_injected_parts_are_used() -> None:
-    motion = MotionEncoder(in_channels=CHANNELS, estimate_channels=2, out_channels=64)
+@pytest.mark.parametrize("wiring", WIRINGS)
+def test_injected_parts_are_used(wiring: str) -> None:
+    feature_channels = CHANNELS if wiring == "context_corr" else None
+    motion = MotionEncoder(in_channels=feature_channels, estimate_channels=2, out_channels=64)
     gru = SepConvGRU(hidden_dim=32, input_dim=16 + 64, kernel_size=3)
     head = RefinementHead(
         in_channels=CHANNELS,
+        inputs=wiring,
         factor=4,
         hidden_dim=32,
         context_dim=16,
@@ -235,7 +313,16 @@ def test_injected_parts_are_used() -> None:
         ({"gru": SepConvGRU(hidden_dim=128, input_dim=200)}, r"gru.input_dim is 200, expected 256"),
         ({"flow_head": FlowHead(out_channels=1)}, r"flow_head.out_channels is 1, expected 2"),
         ({"mask_head": MaskHead(factor=8)}, r"mask_head.factor is 8, expected 16"),
-        ({"motion_encoder": MotionEncoder(in_channels=8)}, r"motion_encoder.in_channels is 8"),
+        ({"motion_encoder": MotionEncoder(in_channels=8)}, r"in_channels is 8, expected None"),
+        (  # the paper's wiring has no feature branch in the motion encoder
+            {"motion_encoder": MotionEncoder(in_channels=CHANNELS)},
+            r"motion_encoder.in_channels is 16, expected None \(inputs='paper'\)",
+        ),
+        (
+            {"inputs": "context_corr", "motion_encoder": MotionEncoder()},
+            r"motion_encoder.in_channels is None, expected 16 \(inputs='context_corr'\)",
+        ),
+        ({"inputs": "cost_volume"}, r"inputs must be 'paper' or 'context_corr', got 'cost_volume'"),
     ],
 )
 def test_mismatched_injected_parts_are_rejected(parts: dict, message: str) -> None:
@@ -243,8 +330,17 @@ def test_mismatched_injected_parts_are_rejected(parts: dict, message: str) -> No
         RefinementHead(in_channels=CHANNELS, **parts)
 
 
+def test_motion_encoder_refuses_features_it_has_no_branch_for() -> None:
+    _, estimate, _ = inputs(2, 8)
+    features = torch.zeros(2, CHANNELS, *GRID)
+    with pytest.raises(ValueError, match=r"in_channels=None\) takes the estimate only"):
+        MotionEncoder()(estimate, features)
+    with pytest.raises(ValueError, match=r"in_channels=16\) needs this step's features"):
+        MotionEncoder(in_channels=CHANNELS)(estimate)
+
+
 def test_forward_rejects_mismatched_inputs() -> None:
-    head = make_head()
+    head = make_head(wiring="context_corr")
     features, estimate, image = inputs(2, 8)
     state = head.init_state(features, image, image)
     with pytest.raises(ValueError, match=r"features \(B,16,h,w\).*got \(2, 8, 3, 5\)"):
@@ -253,3 +349,7 @@ def test_forward_rejects_mismatched_inputs() -> None:
         head(features, estimate[..., :4], state)
     with pytest.raises(ValueError, match=r"state grid \(2, 128, 3, 4\)"):
         head(features, estimate, RefinementState(state.hidden[..., :4], state.context[..., :4]))
+    with pytest.raises(ValueError, match=r"inputs='context_corr'\) got a state without a context"):
+        head(features, estimate, RefinementState(state.hidden, None))
+    with pytest.raises(ValueError, match=r"inputs='paper'\) got a state with a context"):
+        make_head()(features, estimate, state)

@@ -173,13 +173,14 @@ def vit_parameters(dim: int, depth: int, mlp: int, patch: int = 16, grid: int = 
     return patch_embed + embeddings + depth * block + 2 * dim
 
 
-def refinement_parameters(c: int, d: int = 2, factor: int = 16) -> int:
-    """Analytic count of RefinementHead (REFERENCE.md section 7 sizes, hidden 128)."""
+def refinement_parameters(c: int, d: int = 2, factor: int = 16, corr: bool = False) -> int:
+    """Analytic count of RefinementHead (REFERENCE.md section 7 sizes, hidden 128); ``corr``:
+    the ``context_corr`` wiring, whose motion encoder adds RAFT's correlation branch."""
     conv = lambda i, o, kh, kw: i * o * kh * kw + o  # noqa: E731
     context = conv(c, 256, 1, 1)
-    motion = (conv(c, 256, 1, 1) + conv(256, 192, 3, 3) + conv(d, 128, 7, 7) + conv(128, 64, 3, 3)
-              + conv(192 + 64, 128 - d, 3, 3))  # fmt: skip
-    gru_input = 128 + 128  # motion features + context input
+    motion = (corr * (conv(c, 256, 1, 1) + conv(256, 192, 3, 3)) + conv(d, 128, 7, 7)
+              + conv(128, 64, 3, 3) + conv(corr * 192 + 64, 128 - d, 3, 3))  # fmt: skip
+    gru_input = 128 + 128  # motion features + source/context input
     gru = 2 * 3 * conv(128 + gru_input, 128, 1, 5)  # (z, r, q) x (horizontal, vertical)
     flow_head = conv(128, 256, 3, 3) + conv(256, d, 3, 3)
     mask_head = conv(128, 256, 3, 3) + conv(256, factor * factor * 9, 1, 1)
@@ -192,4 +193,7 @@ def test_vit_large_with_refinement_head_matches_the_analytic_count() -> None:
     counted = sum(p.numel() for p in model.parameters())
     expected = vit_parameters(1024, 24, 4096) + refinement_parameters(1024)
     assert vit_parameters(1024, 24, 4096) == 303_301_632
-    assert counted == expected == 307_308_288
+    assert counted == expected == 306_385_600  # the paper's wiring (default)
+    head = RefinementHead(in_channels=1024, inputs="context_corr")
+    assert sum(p.numel() for p in head.parameters()) == refinement_parameters(1024, corr=True)
+    assert refinement_parameters(1024, corr=True) == 4_006_656

@@ -6,6 +6,7 @@ once at step 1; ``forward(features (B,C,h,w), estimate (B,D,h,w), state) -> (del
 (B,D,h*factor,w*factor) in full-resolution units, state)``.
 """
 
+from geovit.heads.convgru import SepConvGRU
 from geovit.heads.cost_volume import CostVolumeHead
 from geovit.heads.linear import LinearHead
 from geovit.heads.refinement import (
@@ -13,8 +14,8 @@ from geovit.heads.refinement import (
     MaskHead,
     MotionEncoder,
     RefinementHead,
+    RefinementInputs,
     RefinementState,
-    SepConvGRU,
 )
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "MaskHead",
     "MotionEncoder",
     "RefinementHead",
+    "RefinementInputs",
     "RefinementState",
     "SepConvGRU",
 ]

@@ -1,30 +1,46 @@
 """GeoViT's recurrent decoder F_dec: RAFT's update block without a cost volume.
 
+The paper (optical flow, "Architecture"): the ConvGRU "takes two inputs: a source image
+representation and flow features from the previous step (extracted by a motion encoder)", and
+Eq. 1 gives the decoder this step's encoder output, ``F_dec(F_enc(I1, warp(I2, g_{t-1})),
+g_{t-1})``. So by default (``inputs="paper"``) the GRU input at step t is::
+
+    x_t = [relu(P_c(features_t)), motion_encoder(g_{t-1})]
+
+with ``features_t`` the ViT's source-frame output of step t (re-encoded after the warp) and
+``P_c`` the context half of a 1x1 projection. ``inputs="context_corr"`` is the earlier wiring,
+RAFT's own: a constant context ``relu(P_c(features_1))`` from step 1, and a motion encoder that
+also runs RAFT's correlation branch on ``features_t`` (where RAFT has its correlation lookup).
+
 Parts (sizes from REFERENCE.md section 7, i.e. RAFT's ``BasicUpdateBlock``):
 
-- :class:`MotionEncoder`: RAFT's correlation branch (1x1 -> 256, 3x3 -> 192) applied to the
-  current step's source-frame ViT features instead of correlation (GeoViT has none), the flow
-  branch (7x7 D -> 128, 3x3 -> 64) on the previous estimate, joint 3x3 -> 128 - D, concatenated
-  with the estimate itself (128 channels in all, RAFT's 126 + 2 for flow).
-- :class:`SepConvGRU`: hidden 128, a horizontal pass (kernels (1,5)) then a vertical pass
-  ((5,1)): 3 + 3 convolutions, the paper's "six convolutional layers".
+- :class:`MotionEncoder`: the flow branch (7x7 D -> 128, 3x3 -> 64) on the previous estimate,
+  joint 3x3 -> 128 - D, concatenated with the estimate itself (128 channels in all, RAFT's
+  126 + 2 for flow). With ``in_channels`` set (``context_corr``) also RAFT's correlation branch
+  (1x1 -> 256, 3x3 -> 192) on the step's source-frame ViT features, joined before the 3x3.
+- :class:`~geovit.heads.convgru.SepConvGRU`: hidden 128, a horizontal pass (kernels (1,5))
+  then a vertical pass ((5,1)): 3 + 3 convolutions, the paper's "six convolutional layers".
 - :class:`FlowHead`: 3x3 -> 256, ReLU, 3x3 -> D.
 - :class:`MaskHead`: 3x3 -> 256, ReLU, 1x1 -> 9 * factor^2, scaled by 0.25.
 
-:class:`RefinementHead` composes them; its state is initialised from the first step's features
-by a 1x1 projection to ``hidden_dim + context_dim`` (256 = 128 + 128, RAFT's context split:
-hidden = tanh, input = ReLU). The low-resolution update is upsampled by
-:func:`geovit.ops.convex_upsample`.
+:class:`RefinementHead` composes them. One 1x1 projection of the features to ``hidden_dim +
+context_dim`` (256 = 128 + 128) plays RAFT's context encoder: its tanh hidden half initialises
+the GRU state from the first step's features (the paper does not say how the state starts;
+this is RAFT's rule), its ReLU context half is the GRU's source input. The hidden state keeps
+its autograd graph from step to step (RAFT does; :class:`geovit.model.GeoViT` detaches only the
+estimate). The low-resolution update is upsampled by :func:`geovit.ops.convex_upsample`.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from geovit.heads._inputs import check_estimate, check_features
+from geovit.heads.convgru import SepConvGRU
 from geovit.ops import convex_upsample
 
 __all__ = [
@@ -32,9 +48,15 @@ __all__ = [
     "MaskHead",
     "MotionEncoder",
     "RefinementHead",
+    "RefinementInputs",
     "RefinementState",
     "SepConvGRU",
 ]
+
+#: what the GRU sees besides its hidden state (module docstring): ``"paper"`` = this step's
+#: source features + motion features of the previous estimate; ``"context_corr"`` = the constant
+#: step-1 context + motion features of the estimate and of this step's source features
+RefinementInputs = Literal["paper", "context_corr"]
 
 
 class RefinementState(NamedTuple):
@@ -43,20 +65,26 @@ class RefinementState(NamedTuple):
 
     Attributes:
         hidden: ``(B,hidden_dim,h,w)`` GRU hidden state, updated at every step.
-        context: ``(B,context_dim,h,w)`` ReLU context input from the step-1 features, constant.
+        context: ``(B,context_dim,h,w)`` ReLU context input from the step-1 features, constant,
+            with ``inputs="context_corr"``; None with ``inputs="paper"`` (the source input is
+            projected from each step's own features).
     """
 
     hidden: Tensor
-    context: Tensor
+    context: Tensor | None = None
 
 
 class MotionEncoder(nn.Module):
-    """Encodes the previous estimate together with this step's source features.
+    """Encodes the previous estimate (the paper's "flow features from the previous step"),
+    optionally together with this step's source features (``context_corr`` wiring).
 
     Args:
-        in_channels: feature channels C (encoder ``embed_dim``).
         estimate_channels: D of the estimate (2 flow/stereo, 1 depth).
-        feature_dims: widths of the feature branch (1x1, then 3x3), RAFT's corr branch.
+        in_channels: None (default, the paper): the estimate alone. Else the feature channels C
+            (encoder ``embed_dim``) of a feature branch, RAFT's correlation branch applied to
+            the source features in place of correlation.
+        feature_dims: widths of the feature branch (1x1, then 3x3); unused when
+            ``in_channels`` is None.
         estimate_dims: widths of the estimate branch (7x7, then 3x3), RAFT's flow branch.
         out_channels: output width; the joint conv gives ``out_channels - D`` and the estimate
             is appended (RAFT keeps the raw flow in the motion features).
@@ -65,8 +93,8 @@ class MotionEncoder(nn.Module):
     def __init__(
         self,
         *,
-        in_channels: int,
         estimate_channels: int = 2,
+        in_channels: int | None = None,
         feature_dims: tuple[int, int] = (256, 192),
         estimate_dims: tuple[int, int] = (128, 64),
         out_channels: int = 128,
@@ -80,12 +108,16 @@ class MotionEncoder(nn.Module):
         self.in_channels = in_channels
         self.estimate_channels = estimate_channels
         self.out_channels = out_channels
-        self.feature_branch = nn.Sequential(
-            nn.Conv2d(in_channels, feature_dims[0], 1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(feature_dims[0], feature_dims[1], 3, padding=1),
-            nn.ReLU(inplace=True),
-        )
+        self.feature_branch = None
+        feature_width = 0
+        if in_channels is not None:
+            self.feature_branch = nn.Sequential(
+                nn.Conv2d(in_channels, feature_dims[0], 1),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(feature_dims[0], feature_dims[1], 3, padding=1),
+                nn.ReLU(inplace=True),
+            )
+            feature_width = feature_dims[1]
         self.estimate_branch = nn.Sequential(
             nn.Conv2d(estimate_channels, estimate_dims[0], 7, padding=3),
             nn.ReLU(inplace=True),
@@ -94,74 +126,23 @@ class MotionEncoder(nn.Module):
         )
         self.joint = nn.Sequential(
             nn.Conv2d(
-                feature_dims[1] + estimate_dims[1], out_channels - estimate_channels, 3, padding=1
+                feature_width + estimate_dims[1], out_channels - estimate_channels, 3, padding=1
             ),
             nn.ReLU(inplace=True),
         )
 
-    def forward(self, features: Tensor, estimate: Tensor) -> Tensor:
-        """``features (B,C,h,w)``, ``estimate (B,D,h,w)`` (feature-grid units) ->
+    def forward(self, estimate: Tensor, features: Tensor | None = None) -> Tensor:
+        """``estimate (B,D,h,w)`` (feature-grid units) and, exactly when the encoder has a
+        feature branch (``in_channels`` set), ``features (B,C,h,w)`` ->
         ``(B,out_channels,h,w)``, the last D channels being ``estimate``."""
-        joint = torch.cat([self.feature_branch(features), self.estimate_branch(estimate)], dim=1)
-        motion = self.joint(joint)  # (B,out_channels-D,h,w)
+        if (features is None) != (self.feature_branch is None):
+            wants = "needs this step's features" if features is None else "takes the estimate only"
+            raise ValueError(f"MotionEncoder(in_channels={self.in_channels}) {wants}")
+        branches = [self.estimate_branch(estimate)]  # (B,estimate_dims[1],h,w)
+        if self.feature_branch is not None:
+            branches.insert(0, self.feature_branch(features))  # (B,feature_dims[1],h,w)
+        motion = self.joint(torch.cat(branches, dim=1))  # (B,out_channels-D,h,w)
         return torch.cat([motion, estimate], dim=1)  # (B,out_channels,h,w)
-
-
-class ConvGRUCell(nn.Module):
-    """One convolutional GRU update with a given kernel (one pass of :class:`SepConvGRU`).
-
-    Equations (``[a, b]`` = channel concatenation)::
-
-        z = sigmoid(conv_z([h, x]))
-        r = sigmoid(conv_r([h, x]))
-        q = tanh(conv_q([r * h, x]))
-        h' = (1 - z) * h + z * q
-    """
-
-    def __init__(self, *, hidden_dim: int, input_dim: int, kernel_size: tuple[int, int]) -> None:
-        super().__init__()
-        padding = (kernel_size[0] // 2, kernel_size[1] // 2)  # odd kernels keep the grid size
-        width = hidden_dim + input_dim
-        self.conv_z = nn.Conv2d(width, hidden_dim, kernel_size, padding=padding)
-        self.conv_r = nn.Conv2d(width, hidden_dim, kernel_size, padding=padding)
-        self.conv_q = nn.Conv2d(width, hidden_dim, kernel_size, padding=padding)
-
-    def forward(self, h: Tensor, x: Tensor) -> Tensor:
-        """``h (B,hidden_dim,h,w)``, ``x (B,input_dim,h,w)`` -> new ``h`` of h's shape."""
-        hx = torch.cat([h, x], dim=1)
-        z = torch.sigmoid(self.conv_z(hx))
-        r = torch.sigmoid(self.conv_r(hx))
-        q = torch.tanh(self.conv_q(torch.cat([r * h, x], dim=1)))
-        return (1 - z) * h + z * q
-
-
-class SepConvGRU(nn.Module):
-    """Separable ConvGRU: a horizontal GRU pass (kernels (1,k)) then a vertical one ((k,1)).
-
-    Args:
-        hidden_dim: hidden state width (128).
-        input_dim: input width (context + motion features, 128 + 128).
-        kernel_size: odd k of the (1,k) and (k,1) kernels (5).
-    """
-
-    def __init__(
-        self, *, hidden_dim: int = 128, input_dim: int = 256, kernel_size: int = 5
-    ) -> None:
-        super().__init__()
-        if kernel_size % 2 != 1:
-            raise ValueError(f"SepConvGRU needs an odd kernel_size, got {kernel_size}")
-        self.hidden_dim = hidden_dim
-        self.input_dim = input_dim
-        self.horizontal = ConvGRUCell(
-            hidden_dim=hidden_dim, input_dim=input_dim, kernel_size=(1, kernel_size)
-        )
-        self.vertical = ConvGRUCell(
-            hidden_dim=hidden_dim, input_dim=input_dim, kernel_size=(kernel_size, 1)
-        )
-
-    def forward(self, h: Tensor, x: Tensor) -> Tensor:
-        """``h (B,hidden_dim,h,w)``, ``x (B,input_dim,h,w)`` -> updated ``h``."""
-        return self.vertical(self.horizontal(h, x), x)
 
 
 class FlowHead(nn.Module):
@@ -222,8 +203,11 @@ class MaskHead(nn.Module):
 class RefinementHead(nn.Module):
     """ConvGRU refinement head (the paper's default decoder), parts injected or built from sizes.
 
-    Per step: ``motion = motion_encoder(features_t, estimate)``,
-    ``h = gru(h, [context, motion])``, ``delta = convex_upsample(flow_head(h), mask_head(h))``.
+    Per step (``inputs="paper"``): ``source = relu(P_c(features_t))``,
+    ``motion = motion_encoder(estimate)``, ``h = gru(h, [source, motion])``,
+    ``delta = convex_upsample(flow_head(h), mask_head(h))``. With ``inputs="context_corr"``:
+    ``source`` is the step-1 context throughout and ``motion = motion_encoder(estimate,
+    features_t)`` (module docstring).
 
     Args:
         in_channels: feature channels C (encoder ``embed_dim``, 1024 for ViT-L).
@@ -232,9 +216,14 @@ class RefinementHead(nn.Module):
         scale_values: multiply the upsampled update by ``factor`` (pixel quantities); False for
             depth.
         hidden_dim: GRU hidden width (128).
-        context_dim: width of the ReLU context input (128).
-        motion_encoder: must map ``(features (B,C,h,w), estimate (B,D,h,w))`` to
-            ``(B,M,h,w)`` and expose ``in_channels``, ``estimate_channels``, ``out_channels`` (M).
+        context_dim: width of the ReLU source/context input (128).
+        inputs: the GRU's inputs, ``"paper"`` (default) or ``"context_corr"`` (module
+            docstring); the two differ in the motion encoder's feature branch (parameters)
+            and in where the source input comes from (none).
+        motion_encoder: must map ``estimate (B,D,h,w)`` (``"paper"``) or ``(estimate,
+            features (B,C,h,w))`` (``"context_corr"``) to ``(B,M,h,w)`` and expose
+            ``in_channels`` (None for ``"paper"``, C otherwise), ``estimate_channels``,
+            ``out_channels`` (M).
         gru: must expose ``hidden_dim`` (= ``hidden_dim``) and ``input_dim`` (= context_dim + M).
         flow_head: must map the hidden state to ``(B,D,h,w)``; exposes ``in_channels``,
             ``out_channels``.
@@ -253,12 +242,18 @@ class RefinementHead(nn.Module):
         scale_values: bool = True,
         hidden_dim: int = 128,
         context_dim: int = 128,
+        inputs: RefinementInputs = "paper",
         motion_encoder: MotionEncoder | None = None,
         gru: SepConvGRU | None = None,
         flow_head: FlowHead | None = None,
         mask_head: MaskHead | None = None,
     ) -> None:
         super().__init__()
+        if inputs not in ("paper", "context_corr"):
+            raise ValueError(
+                f"RefinementHead: inputs must be 'paper' or 'context_corr', got {inputs!r}"
+            )
+        self.inputs = inputs
         self.in_channels = in_channels
         self.out_channels = out_channels
         self.factor = factor
@@ -267,7 +262,10 @@ class RefinementHead(nn.Module):
         self.context_dim = context_dim
         self.context_proj = nn.Conv2d(in_channels, hidden_dim + context_dim, 1)
         if motion_encoder is None:
-            motion_encoder = MotionEncoder(in_channels=in_channels, estimate_channels=out_channels)
+            motion_encoder = MotionEncoder(
+                estimate_channels=out_channels,
+                in_channels=in_channels if inputs == "context_corr" else None,
+            )
         if gru is None:
             gru = SepConvGRU(
                 hidden_dim=hidden_dim, input_dim=context_dim + motion_encoder.out_channels
@@ -286,7 +284,10 @@ class RefinementHead(nn.Module):
         """Injected parts must agree with the sizes; name the first disagreement."""
         motion, gru, flow, mask = self.motion_encoder, self.gru, self.flow_head, self.mask_head
         expected = {  # part attribute: (got, want)
-            "motion_encoder.in_channels": (motion.in_channels, self.in_channels),
+            "motion_encoder.in_channels": (
+                motion.in_channels,
+                self.in_channels if self.inputs == "context_corr" else None,
+            ),
             "motion_encoder.estimate_channels": (motion.estimate_channels, self.out_channels),
             "gru.hidden_dim": (gru.hidden_dim, self.hidden_dim),
             "gru.input_dim": (gru.input_dim, self.context_dim + motion.out_channels),
@@ -297,20 +298,32 @@ class RefinementHead(nn.Module):
         }
         for name, (got, want) in expected.items():
             if got != want:
-                raise ValueError(f"RefinementHead: {name} is {got}, expected {want}")
+                raise ValueError(
+                    f"RefinementHead: {name} is {got}, expected {want} (inputs={self.inputs!r})"
+                )
+
+    def _project(self, features: Tensor, part: Literal["hidden", "context"]) -> Tensor:
+        """One half of the 1x1 projection ``context_proj``: ``(B,C,h,w)`` ->
+        ``(B,hidden_dim,h,w)`` or ``(B,context_dim,h,w)``, before tanh/ReLU (only that half is
+        computed)."""
+        rows = slice(0, self.hidden_dim) if part == "hidden" else slice(self.hidden_dim, None)
+        proj = self.context_proj
+        return F.conv2d(features, proj.weight[rows], proj.bias[rows])
 
     def init_state(self, features: Tensor, image1: Tensor, image2: Tensor) -> RefinementState:
         """State from the first step's features ``(B,C,h,w)``; the images are unused.
 
         Returns:
-            hidden ``tanh(.)`` ``(B,hidden_dim,h,w)`` and context ``relu(.)``
-            ``(B,context_dim,h,w)`` of one 1x1 projection of ``features``.
+            hidden ``tanh(.)`` ``(B,hidden_dim,h,w)`` of the hidden half of the projection of
+            ``features``; context ``relu(.)`` ``(B,context_dim,h,w)`` of its context half with
+            ``inputs="context_corr"``, None with ``"paper"``.
         """
         check_features("RefinementHead.init_state", features, self.in_channels)
-        hidden, context = self.context_proj(features).split(
-            [self.hidden_dim, self.context_dim], dim=1
-        )  # (B,hidden_dim,h,w), (B,context_dim,h,w)
-        return RefinementState(hidden=torch.tanh(hidden), context=torch.relu(context))
+        hidden = torch.tanh(self._project(features, "hidden"))  # (B,hidden_dim,h,w)
+        if self.inputs == "paper":
+            return RefinementState(hidden=hidden, context=None)
+        context = torch.relu(self._project(features, "context"))  # (B,context_dim,h,w)
+        return RefinementState(hidden=hidden, context=context)
 
     def forward(
         self, features: Tensor, estimate: Tensor, state: RefinementState
@@ -325,7 +338,7 @@ class RefinementHead(nn.Module):
 
         Returns:
             delta ``(B,D,h*factor,w*factor)`` in full-resolution units (x ``factor`` when
-            ``scale_values``), and the new state (same context, updated hidden).
+            ``scale_values``), and the new state (updated hidden, same context).
         """
         check_features("RefinementHead", features, self.in_channels)
         check_estimate("RefinementHead", features, estimate, self.out_channels)
@@ -334,8 +347,19 @@ class RefinementHead(nn.Module):
                 f"RefinementHead state grid {tuple(state.hidden.shape)} does not match "
                 f"features {tuple(features.shape)}"
             )
-        motion = self.motion_encoder(features, estimate)  # (B,M,h,w)
-        hidden = self.gru(state.hidden, torch.cat([state.context, motion], dim=1))
+        if (state.context is None) != (self.inputs == "paper"):
+            raise ValueError(
+                f"RefinementHead(inputs={self.inputs!r}) got a state "
+                + ("without" if state.context is None else "with")
+                + " a context: it was not made by this head's init_state"
+            )
+        if self.inputs == "paper":
+            source = torch.relu(self._project(features, "context"))  # (B,context_dim,h,w)
+            motion = self.motion_encoder(estimate)  # (B,M,h,w)
+        else:
+            source = state.context  # (B,context_dim,h,w), from step 1
+            motion = self.motion_encoder(estimate, features)  # (B,M,h,w)
+        hidden = self.gru(state.hidden, torch.cat([source, motion], dim=1))
         delta = convex_upsample(
             self.flow_head(hidden),  # (B,D,h,w)
             self.mask_head(hidden),  # (B,9*factor^2,h,w)
