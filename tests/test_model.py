@@ -48,7 +48,7 @@ def test_shapes_steps_and_gradients_at_sizes_not_divisible_by_16(task: str, head
     assert any(g is not None and g.abs().sum() > 0 for g in head_grads)
 
 
-def test_first_warp_is_the_identity_and_estimate_is_detached() -> None:
+def test_first_warp_is_the_identity() -> None:
     torch.manual_seed(0)
     model = build_geovit("flow", **TINY, iters=2)
     seen: list[tuple[torch.Tensor, torch.Tensor]] = []
@@ -58,6 +58,50 @@ def test_first_warp_is_the_identity_and_estimate_is_detached() -> None:
     first_source, first_target = seen[0]
     assert torch.equal(first_target, first_source)  # g_0 = 0: warp(I2, 0) is exactly I2
     assert not torch.equal(seen[1][1], seen[0][1])  # step 2 sees I2 warped by g_1
+
+
+def rollout_with_updates(task: str, head: str, iters: int = 3):
+    """A tiny model's predictions and the ``delta`` every head call returned, in step order."""
+    torch.manual_seed(0)
+    model = build_geovit(task, **TINY, head=head, iters=iters)
+    if head == "linear":  # zero-initialised: its delta would not depend on its input at all
+        torch.nn.init.normal_(model.head.proj.weight, std=0.02)
+    calls: list[tuple[torch.Tensor, object]] = []  # (delta, new state) per step
+    model.head.register_forward_hook(lambda _, __, out: calls.append(out))
+    size = (128, 128) if head == "cost_volume" else (32, 48)  # RAFT's pyramid needs >= 128 px
+    image1, image2 = torch.rand(1, 3, *size), torch.rand(1, 3, *size)
+    predictions = run(model, task, image1, image2)
+    assert len(calls) == len(predictions) == iters
+    return predictions, calls
+
+
+def gradient(output: torch.Tensor, wrt: torch.Tensor) -> torch.Tensor:
+    """d(sum of output x fixed random weights)/d wrt; zeros where wrt is not in the graph."""
+    weights = torch.randn(output.shape, generator=torch.Generator().manual_seed(1))
+    (grad,) = torch.autograd.grad((output * weights).sum(), wrt, retain_graph=True,
+                                  allow_unused=True, materialize_grads=True)  # fmt: skip
+    return grad
+
+
+@pytest.mark.parametrize(("task", "head"), CASES)
+def test_step_k_prediction_has_exactly_zero_gradient_into_step_k_minus_1_update(
+    task: str, head: str
+) -> None:
+    # RAFT detaches the estimate at the top of every step: g_k = g_{k-1}.detach() + delta_k, and
+    # the warp and the head see g_{k-1} detached too, so delta_{k-1} gets no gradient from g_k
+    predictions, calls = rollout_with_updates(task, head)
+    for k in (1, 2):
+        own = gradient(predictions[k], calls[k][0])
+        assert own.abs().sum() > 0  # the step's own update does reach its prediction
+        earlier = gradient(predictions[k], calls[k - 1][0])
+        assert torch.equal(earlier, torch.zeros_like(earlier)), f"step {k} -> update {k - 1}"
+
+
+def test_refinement_hidden_state_keeps_its_graph_across_steps() -> None:
+    # RAFT keeps the GRU hidden state's graph (only the flow is detached); so does GeoViT
+    predictions, calls = rollout_with_updates("flow", "refinement")
+    hidden = calls[0][1].hidden  # the hidden state step 1 hands to step 2
+    assert gradient(predictions[1], hidden).abs().sum() > 0
 
 
 def test_iters_at_inference_and_adaptive_stop() -> None:
@@ -129,13 +173,14 @@ def vit_parameters(dim: int, depth: int, mlp: int, patch: int = 16, grid: int = 
     return patch_embed + embeddings + depth * block + 2 * dim
 
 
-def refinement_parameters(c: int, d: int = 2, factor: int = 16) -> int:
-    """Analytic count of RefinementHead (REFERENCE.md section 7 sizes, hidden 128)."""
+def refinement_parameters(c: int, d: int = 2, factor: int = 16, corr: bool = False) -> int:
+    """Analytic count of RefinementHead (REFERENCE.md section 7 sizes, hidden 128); ``corr``:
+    the ``context_corr`` wiring, whose motion encoder adds RAFT's correlation branch."""
     conv = lambda i, o, kh, kw: i * o * kh * kw + o  # noqa: E731
     context = conv(c, 256, 1, 1)
-    motion = (conv(c, 256, 1, 1) + conv(256, 192, 3, 3) + conv(d, 128, 7, 7) + conv(128, 64, 3, 3)
-              + conv(192 + 64, 128 - d, 3, 3))  # fmt: skip
-    gru_input = 128 + 128  # motion features + context input
+    motion = (corr * (conv(c, 256, 1, 1) + conv(256, 192, 3, 3)) + conv(d, 128, 7, 7)
+              + conv(128, 64, 3, 3) + conv(corr * 192 + 64, 128 - d, 3, 3))  # fmt: skip
+    gru_input = 128 + 128  # motion features + source/context input
     gru = 2 * 3 * conv(128 + gru_input, 128, 1, 5)  # (z, r, q) x (horizontal, vertical)
     flow_head = conv(128, 256, 3, 3) + conv(256, d, 3, 3)
     mask_head = conv(128, 256, 3, 3) + conv(256, factor * factor * 9, 1, 1)
@@ -148,4 +193,7 @@ def test_vit_large_with_refinement_head_matches_the_analytic_count() -> None:
     counted = sum(p.numel() for p in model.parameters())
     expected = vit_parameters(1024, 24, 4096) + refinement_parameters(1024)
     assert vit_parameters(1024, 24, 4096) == 303_301_632
-    assert counted == expected == 307_308_288
+    assert counted == expected == 306_385_600  # the paper's wiring (default)
+    head = RefinementHead(in_channels=1024, inputs="context_corr")
+    assert sum(p.numel() for p in head.parameters()) == refinement_parameters(1024, corr=True)
+    assert refinement_parameters(1024, corr=True) == 4_006_656
