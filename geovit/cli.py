@@ -26,6 +26,16 @@ LIGHTNING: dict[str, str] = {
 
 #: command name -> ("module:function" taking argv and returning an exit code, one-line help)
 TOOLS: dict[str, tuple[str, str]] = {
+    "infer": (
+        "geovit.infer:main",
+        "run a trained model on two images, frames, a video or a stereo folder: "
+        "'geovit infer RUN INPUT --out DIR'",
+    ),
+    "export": (
+        "geovit.export:main",
+        "export a trained model as ONNX or TorchScript at a fixed size: "
+        "'geovit export CKPT --format onnx --size HxW'",
+    ),
     "data": (
         "datamodules.check:data_main",
         "dataset tools: 'geovit data check --dataset NAME --root PATH'",
