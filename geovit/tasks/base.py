@@ -386,9 +386,11 @@ class GeometryTask(L.LightningModule):
             self._run_folder() / "visualisations" / f"{stage}_{name}_step{self.global_step:07d}.png"
         )
         write_rgb(path, picture)
-        log_image = getattr(self.logger, "log_image", None)
-        if callable(log_image):  # e.g. WandbLogger
-            log_image(key=f"{stage}/{name}/visualisation", images=[picture], step=self.global_step)
+        for experiment_logger in self.loggers:  # every logger that takes pictures, not the first
+            log_image = getattr(experiment_logger, "log_image", None)
+            if callable(log_image):  # WandbLogger, geovit.loggers.TensorBoardLogger
+                log_image(key=f"{stage}/{name}/visualisation", images=[picture],
+                          step=self.global_step)  # fmt: skip
 
     def _run_folder(self) -> Path:
         """The folder ``trainer.log_dir`` names, without its broadcast.

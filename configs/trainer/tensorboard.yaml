@@ -1,0 +1,15 @@
+# Logger preset: TensorBoard next to the CSV log, with the same scalars (every logged metric,
+# the learning rate) and the same pictures (the evaluation visualisations that the run folder's
+# visualisations/ holds). Give it LAST:
+#   geovit fit --config configs/flow/chairs.yaml --config configs/trainer/tensorboard.yaml
+#   tensorboard --logdir outputs/logs
+# Lists replace lists, so this preset replaces the stage's logger list: both loggers write into
+# one run folder, outputs/logs/geovit/version_N (metrics.csv, config.yaml, checkpoints/ and the
+# events.out.tfevents.* file side by side). geovit.loggers.TensorBoardLogger is Lightning's with
+# a log_image method, through which the pictures reach TensorBoard.
+trainer:
+  logger:
+    - class_path: lightning.pytorch.loggers.CSVLogger
+      init_args: {save_dir: outputs/logs, name: geovit}
+    - class_path: geovit.loggers.TensorBoardLogger
+      init_args: {save_dir: outputs/logs, name: geovit, default_hp_metric: false}
