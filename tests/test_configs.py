@@ -63,7 +63,9 @@ ABLATIONS = tuple(
         "decoder_warping",
     )
 )
-TRAINER_PRESETS = ("trainer/cpu", "trainer/ddp_8gpu", "trainer/multinode", "trainer/wandb")
+TRAINER_PRESETS = (
+    "trainer/cpu", "trainer/ddp_8gpu", "trainer/multinode", "trainer/wandb", "trainer/tensorboard"
+)  # fmt: skip
 #: configs that exist but cannot run yet, with the reason (they refuse to parse on purpose)
 UNAVAILABLE = {
     "ablations/decoder_raft": (
