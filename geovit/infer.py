@@ -184,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="default: the run's trainer.precision")  # fmt: skip
     parser.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass")
     parser.add_argument("--iters", type=int, help="refinement steps (default: the run's)")
+    parser.add_argument("--no-tiling", action="store_true",
+                        help="run whole images even where the run's config tiles them")  # fmt: skip
     parser.add_argument("--stride", type=int, default=1, help="use every N-th frame")
     parser.add_argument("--format", default="auto", choices=["auto", "flo", "pfm", "png"],
                         help="raw format (auto: .flo for flow, .pfm for disparity)")  # fmt: skip
@@ -229,7 +231,7 @@ def run(args: argparse.Namespace) -> tuple[int, int, SideBySide | None]:
     from geovit.writers import PredictionWriter
 
     model = load(args.ckpt, config=args.config, device=args.device, precision=args.precision,
-                 iters=args.iters)  # fmt: skip
+                 iters=args.iters, tiling=not args.no_tiling)  # fmt: skip
     if args.format == "flo" and model.kind != "flow":
         raise ValueError(f"--format flo stores optical flow; CKPT predicts {model.kind}")
     source = pair_source(list(args.inputs), model.kind, args.stride)

@@ -143,6 +143,23 @@ def test_folder_batches_and_rerun_skips_written_pairs(
     assert (tmp_path / "out" / "f2_colour.png").is_file()
 
 
+def test_no_tiling_runs_whole_images(tmp_path: Path) -> None:
+    ckpt = plain_run(tmp_path / "run", "flow")
+    config = tmp_path / "run" / "config.yaml"
+    config.write_text(config.read_text().replace("init_args:\n", "init_args:\n    tile_size: "
+                                                 "[32, 32]\n    tile_stride: 16\n", 1))  # fmt: skip
+    assert geovit.load(ckpt).task.tiler is not None
+    io.write_image(tmp_path / "a.png", image(1))
+    io.write_image(tmp_path / "b.png", image(2))
+    pair = (tmp_path / "a.png", tmp_path / "b.png")
+    infer(ckpt, *pair, "--out", tmp_path / "tiled")
+    infer(ckpt, *pair, "--out", tmp_path / "whole", "--no-tiling")
+    tiled, whole = (io.read_flow(tmp_path / out / "a.flo") for out in ("tiled", "whole"))
+    np.testing.assert_array_equal(whole, geovit.load(ckpt, tiling=False).flow(*pair))
+    np.testing.assert_array_equal(tiled, geovit.load(ckpt).flow(*pair))
+    assert not np.array_equal(tiled, whole)
+
+
 def test_video_input_and_side_by_side_video_at_its_rate(flow_ckpt: Path, tmp_path: Path) -> None:
     video = write_video(tmp_path / "clip.avi", [smooth(i) for i in range(4)], 12.0)
     out = tmp_path / "out"
