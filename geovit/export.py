@@ -141,7 +141,11 @@ def run_exported(path: Path, fmt: Format, image1: np.ndarray, image2: np.ndarray
     if fmt == "onnx":
         import onnxruntime
 
-        session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        options = onnxruntime.SessionOptions()
+        options.log_severity_level = 3  # errors only: not its constant-folding notes
+        session = onnxruntime.InferenceSession(
+            str(path), options, providers=["CPUExecutionProvider"]
+        )
         return session.run(None, {"image1": image1, "image2": image2})[0]
     import torch
 
