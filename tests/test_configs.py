@@ -65,7 +65,9 @@ ABLATIONS = tuple(
         "cls_token",
     )
 )
-TRAINER_PRESETS = ("trainer/cpu", "trainer/ddp_8gpu", "trainer/multinode", "trainer/wandb")
+TRAINER_PRESETS = (
+    "trainer/cpu", "trainer/ddp_8gpu", "trainer/multinode", "trainer/wandb", "trainer/tensorboard"
+)  # fmt: skip
 #: configs that exist but cannot run yet, with the reason (they refuse to parse on purpose);
 #: none at present
 UNAVAILABLE: dict[str, str] = {}
