@@ -3,7 +3,8 @@
 Steps (each a real ``geovit`` command, so what the demo shows is what a user runs):
 
 1. ``geovit fit --config configs/demo/flow_synthetic.yaml``: a random-init ViT (64 wide, 2
-   blocks, patch 8) with the cost-volume refinement head, 500 steps on 128x192 scenes.
+   blocks, patch 8) with the cost-volume refinement head (RAFT-small parts), 300 steps on
+   128x192 scenes, in the precision `precision: auto` picks for this CPU.
 2. The zero-flow baseline: the same validation set and the same ``FlowMetrics`` with an
    all-zero prediction.
 3. ``geovit validate --config <that config> --ckpt_path <best checkpoint>``: tiled validation

@@ -1,10 +1,13 @@
-# Demo: a tiny random-init GeoViT on procedural flow scenes (SyntheticFlow), CPU, about 6 minutes.
+# Demo: a tiny random-init GeoViT on procedural flow scenes (SyntheticFlow), CPU, about 4 minutes.
 #   geovit fit --config configs/demo/flow_synthetic.yaml        (make demo runs this and more)
 #
 # The refinement head is the paper's "RAFT (ViT context)" decoder (geovit.heads.CostVolumeHead):
 # the ViT's features seed the ConvGRU's hidden state and context, RAFT's correlation pyramid
-# supplies the matching. Why not the pure image-warping head: from random init, a ViT has to
-# discover cross-frame matching by itself, and in this CPU budget it does not (measured: the
+# supplies the matching; RAFT-small's parts (preset: small) keep a step at about 1.3 CPU-seconds
+# single-threaded (RAFT-large's: 3.5 s), so 300 fp32 steps fit the demo's budget on a CPU
+# without native bf16 (measured: val EPE 1.335 vs 4.077 for zero flow).
+# Why not the pure image-warping head: from random init, a ViT has to discover cross-frame
+# matching by itself, and in this CPU budget it does not (measured: the
 # validation EPE stays at the zero-flow baseline for >= 3000 steps at patch 4/8/16 and widths
 # 48-128; the paper's random-init row, Table 4a, fails too: 13.49 EPE). `make demo-ablation`
 # trains the linear and the warping head for the same budget and shows exactly that.
@@ -14,8 +17,8 @@ trainer:
   accelerator: cpu
   devices: 1
   precision: auto  # bf16-mixed where the CPU computes bf16 natively (AMX, AVX512-BF16), else 32-true
-  max_steps: 500
-  val_check_interval: 250
+  max_steps: 300
+  val_check_interval: 150
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   default_root_dir: outputs/demo
@@ -23,7 +26,7 @@ trainer:
     - class_path: lightning.pytorch.loggers.CSVLogger
       init_args: {save_dir: outputs/demo, name: flow_synthetic}
 checkpoint:
-  every_n_train_steps: 250
+  every_n_train_steps: 150
   monitor: val/synthetic/epe
   mode: min
 model:
