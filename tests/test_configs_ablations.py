@@ -108,6 +108,11 @@ PRESET_CHANGES: dict[str, dict[str, Any]] = {
         "trainer.logger[1].class_path": "lightning.pytorch.loggers.WandbLogger",
         "trainer.logger[1].init_args.offline": True,
     },
+    "trainer/tensorboard": {
+        "trainer.logger[0].class_path": "lightning.pytorch.loggers.CSVLogger",
+        "trainer.logger[1].class_path": "geovit.loggers.TensorBoardLogger",
+        "trainer.logger[1].init_args.default_hp_metric": False,
+    },
 }
 
 
@@ -180,4 +185,4 @@ def test_raft_ablation_composes_after_a_vit_trainer_preset() -> None:
     assert network["class_path"] == "geovit.baselines.RAFTBaseline"
     assert "encoder" not in network["init_args"]
     assert total_batch(composed) == PAPER["flow/chairs"].batch
-    assert composed["trainer"]["precision"] == "bf16-mixed"
+    assert composed["trainer"]["precision"] == AUTO_GPU
