@@ -5,8 +5,11 @@ count with the official one, then decodes every sample (``--limit`` to stop
 early) and reports the first file that is missing or unreadable, and how many
 ground-truth pixels are valid: stored NaN/inf (and values a dataset's rules
 reject) are marked invalid by the datasets, left out of loss and metrics, and
-counted here, never refused. Exit code 0 when every checked split is usable, 1
-when one is not, 2 for bad arguments.
+counted here, never refused. Datasets with rendering passes (Sintel, FlyingThings3D,
+SceneFlow) are checked pass by pass (``train/clean``, ``train/final``) unless
+``--set passes=...`` picks one. Exit code 0 when every checked split is usable, 1
+when one is not (a split that is absent from the tree is named, with the
+``--split`` that checks the ones present), 2 for bad arguments.
 
 :func:`check_training_crops` is the setup-time check of ``geovit fit``: a
 training crop that a dataset's images cannot give stops the run before its
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import typing
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,6 +78,16 @@ def _parse_value(text: str) -> Any:
     return {"true": True, "false": False}.get(text.lower(), text)
 
 
+def render_passes(cls: type[GeometryDataset]) -> tuple[str, ...]:
+    """The single rendering passes of ``cls`` (``("clean", "final")``), or ``()`` when its
+    constructor has no ``passes`` option."""
+    try:
+        hint = typing.get_type_hints(cls.__init__).get("passes")
+    except (NameError, TypeError):
+        return ()
+    return tuple(name for name in typing.get_args(hint) if name != "both")
+
+
 def check_split(
     cls: type[GeometryDataset],
     root: Path,
@@ -82,16 +96,21 @@ def check_split(
     *,
     limit: int | None = None,
     progress: Progress | None = None,
+    label: str | None = None,
 ) -> SplitReport:
-    """List and decode one split of ``cls`` under ``root``; never raises for tree problems."""
+    """List and decode one split of ``cls`` under ``root``; never raises for tree problems.
+
+    ``label`` names the split in the report (default ``split``; ``train/final`` for a pass).
+    """
+    label = label or split
     official = getattr(cls, "official_counts", {}).get(split)
     try:
         dataset = cls(root, split=split, **options)
     except (DatasetError, FormatError, OSError) as err:
-        return SplitReport(split, None, official, error=str(err))
-    report = SplitReport(split, len(dataset), official)
+        return SplitReport(label, None, official, error=str(err))
+    report = SplitReport(label, len(dataset), official)
     total = len(dataset) if limit is None else min(limit, len(dataset))
-    task = progress.add_task(f"{cls.name} {split}", total=total) if progress else None
+    task = progress.add_task(f"{cls.name} {label}", total=total) if progress else None
     for index in range(total):
         try:
             sample = dataset.read(index)
@@ -156,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="extra constructor option of the dataset class, e.g. --set pass_name=final",
+        help="extra constructor option of the dataset class, e.g. --set passes=final "
+        "(default: each rendering pass of Sintel/FlyingThings3D/SceneFlow in turn)",
     )
     parser.add_argument("--limit", type=int, default=None, help="decode at most N samples a split")
     args = parser.parse_args(argv)
@@ -169,14 +189,23 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--set expects KEY=VALUE, got {item!r}")
         options[key] = _parse_value(value)
     splits = args.split or list(getattr(cls, "official_counts", {})) or ["train"]
+    passes = render_passes(cls) if "passes" not in options else ()
+    checks = [
+        (split, f"{split}/{name or options.get('passes', '')}".rstrip("/"),
+         {**options, **({"passes": name} if name else {})})
+        for split in splits
+        for name in (passes or (None,))
+    ]  # fmt: skip
 
     console = Console(stderr=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
     with Progress(*columns, TimeRemainingColumn(), console=console, transient=True) as progress:
         try:
             reports = [
-                check_split(cls, args.root, s, options, limit=args.limit, progress=progress)
-                for s in splits
+                check_split(
+                    cls, args.root, split, kwargs, limit=args.limit, progress=progress, label=label
+                )  # fmt: skip
+                for split, label, kwargs in checks
             ]
         except (TypeError, ValueError) as err:  # a bad --set option or split name
             progress.stop()
@@ -184,7 +213,24 @@ def main(argv: list[str] | None = None) -> int:
     sys.stdout.write(f"{cls.name} at {args.root}\n")
     for report in reports:
         sys.stdout.write(report.describe() + "\n")
+    if not args.split:
+        sys.stdout.write(_absent_note(args.dataset, args.root, checks, reports))
     return 0 if all(r.usable for r in reports) else 1
+
+
+def _absent_note(dataset: str, root: Path, checks: list, reports: list[SplitReport]) -> str:
+    """With the default splits: which ones the tree lacks, and the command for the rest."""
+    listed = {
+        split for (split, _, _), r in zip(checks, reports, strict=True) if r.found is not None
+    }
+    absent = sorted({split for split, _, _ in checks} - listed)
+    if not absent or not listed:
+        return ""
+    only = " ".join(f"--split {split}" for split in sorted(listed))
+    return (
+        f"not found in this tree: {', '.join(absent)} split; to check only the splits it has: "
+        f"geovit data check --dataset {dataset} --root {root} {only}\n"
+    )
 
 
 def data_main(argv: list[str] | None = None) -> int:

@@ -7,7 +7,12 @@ field wherever a row did not log that key. A RUN_DIR is searched for ``metrics.c
 
 * the ``version_*`` folders of one ``<name>`` folder are one run, read in version order (a
   resumed run continues in a new version; a step logged twice keeps the later value);
-* several ``<name>`` folders under one RUN_DIR are several runs (rows ``RUN_DIR/<name>``).
+* several ``<name>`` folders under one RUN_DIR are several runs (rows ``RUN_DIR/<name>``);
+* an evaluation's log (``RUN/eval/<command>_<stamp>/metrics.csv``, or, in older layouts, a
+  ``version_N`` without training values, no ``train/*`` or ``lr-*`` column, beside versions
+  with them) is never merged into a training curve: it is left out of a RUN_DIR that holds
+  training runs (and said so), and is a row of its own when a RUN_DIR holds only
+  evaluations (``geovit compare RUN/eval/validate_*``).
 
 Table: one row per run, its last step and the *final* (last logged, by step) value of each
 metric; the best value of each column is bold. Which is best is read off the metric's last
@@ -15,7 +20,8 @@ name component: **lower** for errors -- ``epe``, ``bad_N``, ``d1``, ``fl``/``fl_
 ``abs_rel``, ``sq_rel``, ``rmse``, ``rmse_log``, ``loss``; **higher** for accuracies --
 ``pxN`` (% of pixels within N px), ``aN`` (depth threshold accuracies); other names (e.g.
 the ``samples`` counter) are never marked. By default the columns are every ``val/*`` key
-except the bookkeeping counters ``samples`` and ``skipped_images``.
+(``test/*`` when no run logged a ``val/*`` one) except the bookkeeping counters ``samples``
+and ``skipped_images``.
 """
 
 from __future__ import annotations
@@ -30,6 +36,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
+
+from geovit.runs import in_evaluation_folder, logs_training
 
 logger = logging.getLogger(__name__)
 
@@ -96,18 +104,39 @@ def read_metrics_csv(path: Path) -> dict[str, dict[int, float]]:
     return values
 
 
-def _run_folders(run_dir: Path) -> dict[Path, list[Path]]:
-    """Run folder -> its ``metrics.csv`` files in version order (see the module docstring)."""
-    groups: dict[Path, list[tuple[int, Path]]] = {}
+def _columns(path: Path) -> list[str]:
+    with path.open(newline="") as file:
+        return next(csv.reader(file), [])
+
+
+def _run_folders(run_dir: Path) -> dict[Path, tuple[list[Path], bool]]:
+    """Run folder -> (its ``metrics.csv`` files in version order, whether it is an
+    evaluation); an evaluation's file is a folder of its own (see the module docstring)."""
+    groups: dict[Path, list[tuple[int, Path, bool]]] = {}
+    evaluations: dict[Path, list[Path]] = {}
     for path in sorted(run_dir.rglob("metrics.csv")):
+        if in_evaluation_folder(path):
+            evaluations[path.parent] = [path]
+            continue
         match = _VERSION.fullmatch(path.parent.name)
         folder = path.parent.parent if match and path.parent != run_dir else path.parent
-        groups.setdefault(folder, []).append((int(match.group(1)) if match else -1, path))
-    return {folder: [path for _, path in sorted(files)] for folder, files in groups.items()}
+        version = int(match.group(1)) if match else -1
+        groups.setdefault(folder, []).append((version, path, logs_training(_columns(path))))
+    runs: dict[Path, tuple[list[Path], bool]] = {}
+    for folder, files in groups.items():
+        trains = any(training for _, _, training in files)
+        for _, path, training in files:
+            if trains and not training:  # a validate/test version beside the training ones
+                evaluations[path.parent] = [path]
+        kept = [path for _, path, training in sorted(files) if training or not trains]
+        runs[folder] = (kept, False)
+    runs.update({folder: (files, True) for folder, files in evaluations.items()})
+    return runs
 
 
 def load_runs(run_dirs: Sequence[Path]) -> list[Run]:
-    """The runs under ``run_dirs``, in the order given.
+    """The runs under ``run_dirs``, in the order given; evaluations only where a RUN_DIR
+    holds no training run.
 
     Raises:
         CompareError: a RUN_DIR that does not exist or holds no ``metrics.csv``.
@@ -122,7 +151,16 @@ def load_runs(run_dirs: Sequence[Path]) -> list[Run]:
                 f"no metrics.csv under run folder {run_dir} (the CSVLogger writes "
                 "<save_dir>/<name>/version_N/metrics.csv)"
             )
-        for folder, files in groups.items():
+        left_out = [folder for folder, (_, evaluation) in groups.items() if evaluation]
+        if len(left_out) < len(groups):  # training runs here: evaluations are not curves
+            groups = {folder: entry for folder, entry in groups.items() if not entry[1]}
+            if left_out:
+                logger.info(
+                    "left out %d evaluation log(s) under %s (validate/test, not training "
+                    "curves), e.g. %s; give one as RUN_DIR to compare it",
+                    len(left_out), run_dir, left_out[0],
+                )  # fmt: skip
+        for folder, (files, _) in groups.items():
             merged: dict[str, dict[int, float]] = {}
             for path in files:  # later versions (resumes) override repeated steps
                 for key, points in read_metrics_csv(path).items():
@@ -134,13 +172,17 @@ def load_runs(run_dirs: Sequence[Path]) -> list[Run]:
 
 
 def default_metrics(runs: Sequence[Run]) -> list[str]:
-    """Every ``val/*`` key of any run (first-seen order), counters left out."""
-    seen: dict[str, None] = {}
-    for run in runs:
-        for key in run.curves:
-            if key.startswith("val/") and key.rsplit("/", 1)[-1] not in COUNTERS:
-                seen.setdefault(key)
-    return list(seen)
+    """Every ``val/*`` key of any run (first-seen order), else every ``test/*`` key;
+    counters left out."""
+    for prefix in ("val/", "test/"):
+        seen: dict[str, None] = {}
+        for run in runs:
+            for key in run.curves:
+                if key.startswith(prefix) and key.rsplit("/", 1)[-1] not in COUNTERS:
+                    seen.setdefault(key)
+        if seen:
+            return list(seen)
+    return []
 
 
 def check_metrics(runs: Sequence[Run], metrics: Sequence[str]) -> None:
@@ -153,7 +195,7 @@ def check_metrics(runs: Sequence[Run], metrics: Sequence[str]) -> None:
             f"{', '.join(sorted(known)) or 'nothing'}"
         )
     if not metrics:
-        raise CompareError("the runs logged no val/* metric; name columns with --metrics")
+        raise CompareError("the runs logged no val/* or test/* metric; name columns with --metrics")
 
 
 def markdown_table(runs: Sequence[Run], metrics: Sequence[str], *, decimals: int = 3) -> str:

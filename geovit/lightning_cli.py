@@ -13,8 +13,16 @@ the stock CLI:
 * a ``checkpoint`` group (:class:`ModelCheckpoint`): ``last.ckpt`` every
   ``checkpoint.every_n_train_steps`` steps plus the best ``checkpoint.top_k``
   by ``checkpoint.monitor``;
-* the resolved config is saved as ``config.yaml`` in the run folder and logged
-  to every logger (``resolved_config``);
+* run folders (:mod:`geovit.runs`, :mod:`geovit.cli_runs`): one run = one folder ``RUN``
+  holding ``config.yaml``, ``checkpoints/`` (``last`` finds the newest ``last.ckpt`` there),
+  the CSV logs and pictures; ``validate | test | predict`` write to ``RUN/eval/<command>_<stamp>``
+  (their own ``config.yaml``, logs, pictures, ``predictions/``), never into the run's files;
+  evaluating random weights needs ``--allow_random_weights true``; the resolved config is
+  also logged to every logger (``resolved_config``);
+* output (:mod:`geovit.cli_output`): one results table per evaluation (a row per set, full
+  metric names), a plain progress bar and model summary, no advert line;
+* option errors in one line naming the option and the closest valid ones, no abbreviated
+  options, config files in an order that works (:mod:`geovit.cli_parser`);
 * a check that model and data serve the same task;
 * clear errors for bad input before anything runs (:class:`ConfigError`): a config value a
   class refuses is reported as that class's own message (not jsonargparse's Union dump), and
@@ -32,22 +40,32 @@ the stock CLI:
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from lightning.pytorch import LightningModule, Trainer
-from lightning.pytorch.callbacks import (
-    LearningRateMonitor,
-    ModelCheckpoint,
-    ProgressBar,
-    RichProgressBar,
-)
-from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
+from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins import CheckpointIO, TorchCheckpointIO
+from lightning.pytorch.utilities import rank_zero_info
 
 from datamodules.check import check_training_crops
 from datamodules.datamodule import GeometryDataModule
+from geovit import cli_output, runs
+from geovit.cli_parser import (
+    ARGV,
+    COMMAND,
+    GeoViTArgumentParser,
+    OptionError,
+    annotate_variables,
+    check_config_order,
+)
+from geovit.cli_runs import LogConfigCallback, RunFolderError, RunPlan, plan_run, remove_if_empty
 from geovit.tasks import GeometryTask
 from geovit.tasks.depth import DepthTask
 from geovit.tasks.flow import FlowTask
@@ -183,16 +201,6 @@ class CheckedCheckpointIO(TorchCheckpointIO):
         return checkpoint
 
 
-class LogConfigCallback(SaveConfigCallback):
-    """Writes ``config.yaml`` into the run folder (Lightning's behaviour) and also logs the
-    resolved config to every logger, so a wandb run shows exactly what produced it."""
-
-    def save_config(self, trainer: Trainer, pl_module: Any, stage: str) -> None:
-        config = self.parser.dump(self.config, skip_none=False)
-        for experiment_logger in trainer.loggers:
-            experiment_logger.log_hyperparams({"resolved_config": config})
-
-
 class GeoViTCLI(LightningCLI):
     """LightningCLI with GeoViT's defaults, checkpointing group, task check and input checks.
 
@@ -205,6 +213,21 @@ class GeoViTCLI(LightningCLI):
 
     #: ``--ckpt_path`` files verified at parse time (see :meth:`_parse_ckpt_path`)
     _verified: set[str]
+    #: where this command reads and writes (:func:`geovit.cli_runs.plan_run`)
+    run_plan: RunPlan | None = None
+    #: whether the evaluation's results table is printed (``--verbose``, default true)
+    _print_results: bool = True
+
+    def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
+        """Parse, then decide the run and evaluation folders and resolve ``--ckpt_path last``
+        (:func:`geovit.cli_runs.plan_run`) before anything is built."""
+        super().parse_arguments(parser, args)
+        subcommand = self.config.get("subcommand")
+        if subcommand:
+            try:
+                self.run_plan = plan_run(self.config[subcommand], subcommand)
+            except RunFolderError as err:
+                raise ConfigError(str(err)) from err
 
     def _parse_ckpt_path(self) -> None:
         """Check a ``--ckpt_path`` file before anything is built, and keep the config as is.
@@ -239,6 +262,13 @@ class GeoViTCLI(LightningCLI):
             )
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        parser.add_argument(
+            "--allow_random_weights",
+            type=bool,
+            default=False,
+            help="validate/test/predict: evaluate even without trained weights (no "
+            "--ckpt_path, init_from or pretrained); refused otherwise",
+        )
         parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
         parser.set_defaults(
             {
@@ -251,13 +281,15 @@ class GeoViTCLI(LightningCLI):
         )
 
     def instantiate_trainer(self, **kwargs: Any) -> Trainer:
-        """The configured trainer, with a rich progress bar unless bars are off or one is set."""
+        """The configured trainer, with GeoViT's progress bar and model summary unless off or
+        configured, and a :class:`~geovit.writers.PredictionWriter` for ``predict``."""
         config = self.config_init[self.subcommand] if self.subcommand else self.config_init
         trainer = config.get("trainer", {})
-        callbacks = list(trainer.get("callbacks") or [])
-        has_bar = any(isinstance(callback, ProgressBar) for callback in callbacks)
-        if trainer.get("enable_progress_bar") is not False and not has_bar:
-            kwargs["callbacks"] = [*callbacks, RichProgressBar()]
+        plan = self.run_plan
+        evaluation = plan.evaluation if plan is not None else None
+        kwargs["callbacks"] = cli_output.default_callbacks(
+            trainer, subcommand=self.subcommand, evaluation=evaluation
+        )
         configured = trainer.get("plugins")
         plugins = list(configured) if isinstance(configured, list) else [configured]
         plugins = [plugin for plugin in plugins if plugin is not None]
@@ -267,6 +299,35 @@ class GeoViTCLI(LightningCLI):
             io = CheckedCheckpointIO(self.model, verified=getattr(self, "_verified", None))
             kwargs["plugins"] = [*plugins, io]
         return super().instantiate_trainer(**kwargs)
+
+    # ------------------------------------------------ evaluation results (validate, test)
+
+    def _take_over_results(self) -> None:
+        """Lightning's results table repeats every set's values under each ``DataLoader N``
+        column; GeoViT prints its own (``--verbose false`` prints none)."""
+        options = self.config_init[self.subcommand]
+        self._print_results = options.get("verbose", True) is not False
+        options["verbose"] = False
+
+    def _report(self, stage: str) -> None:
+        plan = self.run_plan
+        if self._print_results and self.trainer.is_global_zero:
+            title = f"{self.subcommand}: {self.config[self.subcommand].get('ckpt_path') or ''}"
+            cli_output.print_results(self.trainer.callback_metrics, stage, title=title.strip())
+        if plan is not None and plan.evaluation is not None:
+            rank_zero_info(f"{self.subcommand}: config, logs and pictures in {plan.evaluation}")
+
+    def before_validate(self) -> None:
+        self._take_over_results()
+
+    def after_validate(self) -> None:
+        self._report("val")
+
+    def before_test(self) -> None:
+        self._take_over_results()
+
+    def after_test(self) -> None:
+        self._report("test")
 
     def instantiate_classes(self) -> None:
         """Build model, data and trainer; a value a class refuses becomes a :class:`ConfigError`
@@ -298,19 +359,45 @@ class GeoViTCLI(LightningCLI):
 
 
 def run(argv: list[str]) -> int:
-    """Run a Lightning subcommand with ``argv`` (``["fit", "--config", ...]``)."""
-    import sys
+    """Run a Lightning subcommand with ``argv`` (``["fit", "--config", ...]``).
 
-    GeoViTCLI(
-        model_class=GeometryTask,
-        datamodule_class=GeometryDataModule,
-        subclass_mode_model=True,
-        subclass_mode_data=True,
-        trainer_defaults={**TRAINER_DEFAULTS, "callbacks": persistent_callbacks()},
-        save_config_callback=LogConfigCallback,
-        save_config_kwargs={"overwrite": True},
-        auto_configure_optimizers=False,
-        # LightningCLI warns when given args that are sys.argv anyway (the console script)
-        args=None if argv == sys.argv[1:] else argv,
-    )
+    Raises:
+        ConfigError: config files in an order that cannot work (see
+            :func:`geovit.cli_parser.check_config_order`), and the errors of :class:`GeoViTCLI`.
+    """
+    cli_output.quiet_lightning()
+    command, rest = (argv[0], argv[1:]) if argv else ("", [])
+    tokens = (COMMAND.set(command), ARGV.set(tuple(argv)))
+    inherited = os.environ.get(runs.EVAL_FOLDER_ENV)
+    printed = io.StringIO()
+    try:
+        try:
+            check_config_order(rest)
+        except OptionError as err:
+            raise ConfigError(str(err)) from err
+        print_config = any(arg.startswith("--print_config") for arg in rest)
+        with contextlib.redirect_stdout(printed) if print_config else contextlib.nullcontext():
+            GeoViTCLI(
+                model_class=GeometryTask,
+                datamodule_class=GeometryDataModule,
+                subclass_mode_model=True,
+                subclass_mode_data=True,
+                trainer_defaults={**TRAINER_DEFAULTS, "callbacks": persistent_callbacks()},
+                save_config_callback=LogConfigCallback,
+                save_config_kwargs={"overwrite": True},
+                parser_class=GeoViTArgumentParser,
+                parser_kwargs={"prog": "geovit"},
+                auto_configure_optimizers=False,
+                # LightningCLI warns when given args that are sys.argv anyway (the console script)
+                args=None if argv == sys.argv[1:] else argv,
+            )
+    finally:
+        if printed.getvalue():
+            sys.stdout.write(annotate_variables(printed.getvalue()))
+        COMMAND.reset(tokens[0])
+        ARGV.reset(tokens[1])
+        if inherited is None:  # this process chose the evaluation folder: tidy it up
+            chosen = os.environ.pop(runs.EVAL_FOLDER_ENV, None)
+            if chosen:
+                remove_if_empty(chosen)
     return 0

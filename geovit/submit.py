@@ -8,10 +8,11 @@ Layouts (REFERENCE.md sections 4 and 5), under ``--out``:
   ``kitti_submission.zip`` holding that folder.
 * ETH3D two-view: ``low_res_two_view/<scene>.pfm`` and ``<scene>.txt`` = ``runtime <seconds>``.
 
-The network comes from the run's ``config.yaml`` (LightningCLI writes it into the run folder,
-beside ``checkpoints/``): its ``model`` section is rebuilt with jsonargparse (``pretrained``
-and ``init_from`` switched off: every weight comes from the checkpoint), then the checkpoint's
-weights are loaded with ``weights_only=True``, every key accounted for.
+The network comes from the run's ``config.yaml`` (``geovit fit`` writes ``RUN/config.yaml``
+beside ``RUN/checkpoints/``; :func:`~geovit.tasks.from_run.find_config` finds it): its
+``model`` section is rebuilt with jsonargparse (``pretrained`` and ``init_from`` switched off:
+every weight comes from the checkpoint), then the checkpoint's weights are loaded with
+``weights_only=True``, every key accounted for.
 """
 
 from __future__ import annotations
@@ -230,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         action="append",
         help="config(s) the model was trained with, composed left to right "
-        "(default: the run's config.yaml, <ckpt dir>/../config.yaml)",
+        "(default: the run's config.yaml: RUN/config.yaml for --ckpt RUN/checkpoints/X.ckpt)",
     )
     parser.add_argument("--task", choices=["flow", "stereo"], help="default: the checkpoint's")
     parser.add_argument("--tile-size", type=int, nargs=2, metavar=("H", "W"))

@@ -4,7 +4,9 @@ Flow colours come from :func:`torchvision.utils.flow_to_image` (the Middlebury
 colour wheel). That function always normalises by the largest vector of its
 input; :func:`flow_to_rgb` adds an optional fixed ``max_radius`` so that the
 frames of a video share one scale, through the public API only (see there).
-Scalar maps (disparity, depth) go through an OpenCV colour map.
+Scalar maps (disparity, depth) go through an OpenCV colour map; depth is drawn as inverse
+depth (near = bright) over a robust range (:func:`depth_to_rgb`), as depth tools show it, so
+a few far pixels do not push the whole map to the dark end.
 
 All functions take numpy arrays and return ``(H, W, 3)`` uint8 RGB arrays.
 """
@@ -120,6 +122,45 @@ def scalar_to_rgb(
     return rgb
 
 
+#: percentiles of the valid inverse depths that span a depth rendering's colour map
+DEPTH_PERCENTILES = (2.0, 98.0)
+
+
+def depth_to_rgb(
+    depth: np.ndarray,
+    *,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    colormap: Colormap = "magma",
+    valid: np.ndarray | None = None,
+) -> np.ndarray:
+    """Colour-map a depth map as inverse depth: near is bright, far is dark.
+
+    Args:
+        depth: ``(H, W)`` depth (metres or the dataset's unit); ``<= 0`` and non-finite
+            values are invalid (DeMoN, KITTI store 0 where nothing was measured).
+        vmin, vmax: the nearest / farthest depth of the colour range (clipped beyond);
+            ``None`` takes the :data:`DEPTH_PERCENTILES` of the valid inverse depths, so the
+            few far or near outliers of a scan do not compress the rest into one colour.
+        colormap: OpenCV colour map name.
+        valid: optional ``(H, W)`` bool mask; invalid pixels are black.
+
+    Returns:
+        ``(H, W, 3)`` uint8 RGB image.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth_to_rgb: expected a (H, W) map, got shape {depth.shape}")
+    with np.errstate(invalid="ignore"):
+        keep = _check_mask(valid, depth.shape, "depth_to_rgb") & np.isfinite(depth) & (depth > 0)
+    inverse = np.where(keep, 1.0 / np.where(keep, depth, 1.0), 0.0)
+    values = inverse[keep]
+    low, high = np.percentile(values, DEPTH_PERCENTILES) if values.size else (0.0, 1.0)
+    lo = 1.0 / vmax if vmax is not None and vmax > 0 else float(low)
+    hi = 1.0 / vmin if vmin is not None and vmin > 0 else float(high)
+    return scalar_to_rgb(inverse, vmin=lo, vmax=hi, colormap=colormap, valid=keep)
+
+
 def write_rgb(path: str | Path, rgb: np.ndarray) -> None:
     """Write an ``(H, W, 3)`` uint8 RGB array as an image file (format from the suffix)."""
     path = Path(path)
@@ -135,10 +176,33 @@ Kind = Literal[
 ]
 
 
+def _eight_bit_png_message(path: Path, raw: np.ndarray | None) -> str:
+    """Why ``geovit viz`` does not guess an 8-bit PNG: Sintel disparity files are 8-bit RGB
+    too, but they live in Sintel's ``disparities/`` folders; anything else is a picture."""
+    if raw is None:
+        return "not a readable PNG"
+    if "disparities" in path.parts:
+        return (
+            "an 8-bit PNG in a Sintel 'disparities' folder: pass --kind sintel-disparity to "
+            "decode it as Sintel's disparity encoding"
+        )
+    channels = 1 if raw.ndim == 2 else raw.shape[2]
+    return (
+        f"an 8-bit {channels}-channel image ({raw.shape[1]}x{raw.shape[0]}), not a flow, "
+        "disparity or depth file (a photo or a rendered picture?): geovit viz draws .flo, "
+        ".pfm, KITTI 16-bit .png and .npy files (--kind names the encodings it reads)"
+    )
+
+
+def _scalar_kind(path: Path) -> Literal["scalar", "depth"]:
+    """A one-channel map is drawn as depth when its file name says so (``*depth*``)."""
+    return "depth" if "depth" in path.stem.lower() else "scalar"
+
+
 def _load_for_viz(
     path: Path, kind: Kind
-) -> tuple[Literal["flow", "scalar"], np.ndarray, np.ndarray | None]:
-    """Read ``path`` as flow or as a scalar map; returns (what, array, valid or None)."""
+) -> tuple[Literal["flow", "scalar", "depth"], np.ndarray, np.ndarray | None]:
+    """Read ``path`` as flow, a scalar map or a depth map; returns (what, array, valid)."""
     from geovit import io
 
     suffix = path.suffix.lower()
@@ -147,13 +211,15 @@ def _load_for_viz(
             kind = "flow"
         elif suffix == ".pfm":
             data = io.read_pfm(path)
-            return ("flow", data[..., :2], None) if data.ndim == 3 else ("scalar", data, None)
+            if data.ndim == 3:
+                return "flow", data[..., :2], None
+            return _scalar_kind(path), data, None
         elif suffix == ".npy":
             data = np.load(path, allow_pickle=False)
             if data.ndim == 3 and data.shape[2] == 2:
                 return "flow", data.astype(np.float32), None
             if data.ndim == 2:
-                return "scalar", data.astype(np.float32), data > 0
+                return _scalar_kind(path), data.astype(np.float32), data > 0
             raise io.FormatError(
                 path, f".npy of shape {data.shape} is neither (H,W,2) flow nor (H,W)"
             )
@@ -162,11 +228,7 @@ def _load_for_viz(
             if raw is not None and raw.dtype == np.uint16:
                 kind = "kitti-flow" if raw.ndim == 3 else "kitti-disparity"
             else:
-                raise io.FormatError(
-                    path,
-                    "an 8-bit PNG is ambiguous; pass --kind sintel-disparity "
-                    "(or another --kind) to say how to decode it",
-                )
+                raise io.FormatError(path, _eight_bit_png_message(path, raw))
         else:
             raise io.FormatError(
                 path, f"cannot visualise suffix {suffix!r} (.flo, .pfm, .png, .npy)"
@@ -185,7 +247,7 @@ def _load_for_viz(
         data = io.read_pfm(path) if suffix == ".pfm" else np.load(path, allow_pickle=False)
         if data.ndim != 2:
             raise io.FormatError(path, f"expected a single-channel map, got shape {data.shape}")
-        return "scalar", data.astype(np.float32), None
+        return ("depth" if kind == "depth" else "scalar"), data.astype(np.float32), None
     raise ValueError(f"--kind: unknown kind {kind!r}")
 
 
@@ -195,7 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         prog="geovit viz",
         description="Render a flow (.flo, 3-channel .pfm, KITTI 16-bit .png, (H,W,2) .npy) or a "
         "disparity/depth map (1-channel .pfm, KITTI disparity .png, Sintel disparity .png, "
-        "(H,W) .npy) as a colour PNG.",
+        "(H,W) .npy) as a colour PNG. Depth (--kind depth, or a .npy/.pfm named *depth*) is "
+        "drawn as inverse depth over its 2nd-98th percentile range.",
     )
     parser.add_argument("input", type=Path, help="file to render")
     parser.add_argument("--out", type=Path, required=True, help="output image (.png, .jpg)")
@@ -206,11 +269,13 @@ def main(argv: list[str] | None = None) -> int:
         "--max-radius", type=float, default=None, help="flow magnitude (px) of full colour"
     )
     parser.add_argument(
-        "--vmin", type=float, default=None, help="scalar value at the low end of the map"
-    )
+        "--vmin", type=float, default=None,
+        help="disparity at the low end of the map; depth: the nearest depth (bright end)",
+    )  # fmt: skip
     parser.add_argument(
-        "--vmax", type=float, default=None, help="scalar value at the high end of the map"
-    )
+        "--vmax", type=float, default=None,
+        help="disparity at the high end of the map; depth: the farthest depth (dark end)",
+    )  # fmt: skip
     parser.add_argument("--colormap", default="magma", choices=sorted(_COLORMAPS))
     args = parser.parse_args(argv)
 
@@ -220,6 +285,16 @@ def main(argv: list[str] | None = None) -> int:
         what, data, valid = _load_for_viz(args.input, args.kind)
         if what == "flow":
             rgb = flow_to_rgb(data, max_radius=args.max_radius, valid=valid)
+        elif what == "depth":
+            rgb = depth_to_rgb(
+                data, vmin=args.vmin, vmax=args.vmax, colormap=args.colormap, valid=valid
+            )
+            logger.info(
+                "drew %s as inverse depth (near = bright)%s", args.input,
+                "" if args.vmin is not None and args.vmax is not None else
+                f", range: the {DEPTH_PERCENTILES[0]:g} and {DEPTH_PERCENTILES[1]:g} percent "
+                "points of the valid inverse depths (--vmin/--vmax: nearest/farthest depth)",
+            )  # fmt: skip
         else:
             rgb = scalar_to_rgb(
                 data, vmin=args.vmin, vmax=args.vmax, colormap=args.colormap, valid=valid

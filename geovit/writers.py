@@ -13,17 +13,17 @@ of every predict batch it writes, under ``output_dir``:
 makes a subfolder). Under DDP each rank writes the samples of its own shard; GeoViT's
 evaluation samplers give every sample to exactly one rank, so no file is written twice.
 
-From the command line, append the writer to the run's callbacks (the rich progress bar
-is already one of them)::
+``geovit predict`` adds one writing into ``RUN/eval/predict_<stamp>/predictions`` when no
+writer is configured; to choose the folder or the format, append it to the callbacks::
 
-    geovit predict --config RUN.yaml --ckpt_path last.ckpt \\
+    geovit predict --config RUN/config.yaml --ckpt_path last \\
         --data datamodules.frames.FlowFramesDataModule --data.init_args.source FRAMES_DIR \\
         --trainer.callbacks+=geovit.writers.PredictionWriter \\
-        --trainer.callbacks.output_dir OUT --trainer.callbacks.format flo \\
-        --return_predictions false
+        --trainer.callbacks.output_dir OUT --trainer.callbacks.format flo
 
-``--return_predictions false`` stops the Trainer from also keeping every prediction in
-memory, which a long video would not fit.
+(``geovit predict`` keeps no prediction in memory unless ``--return_predictions true``.)
+At the first batch the writer says how the model's tiled inference splits the frames
+(tiles per pair), and without a progress bar it reports every tenth of the batches.
 
 Formats: ``flo`` (flow only) and ``pfm`` store float32 exactly. ``png`` is 16-bit: flow in
 the KITTI flow encoding (1/64 px, ``|u|, |v| <= 512``), disparity or depth in the KITTI
@@ -42,6 +42,7 @@ from typing import Any, Literal
 import lightning as L
 import numpy as np
 from lightning.pytorch.callbacks import BasePredictionWriter
+from lightning.pytorch.utilities import rank_zero_info
 from torch import Tensor
 
 from geovit.io import write_flow, write_image, write_kitti_disparity, write_pfm
@@ -117,6 +118,41 @@ class PredictionWriter(BasePredictionWriter):
 
     def on_predict_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._written = set()
+        self._batches_done = 0
+
+    def on_predict_batch_start(
+        self,
+        trainer: L.Trainer,
+        pl_module: L.LightningModule,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        """At the first batch, say how tiled inference splits the frames (a small training
+        tile on large frames is many forward passes per pair)."""
+        if self._batches_done == 0 and isinstance(batch, dict) and "image1" in batch:
+            rank_zero_info(describe_inference(pl_module, tuple(batch["image1"].shape[-2:])))
+
+    def on_predict_batch_end(
+        self,
+        trainer: L.Trainer,
+        pl_module: L.LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        super().on_predict_batch_end(trainer, pl_module, outputs, batch, batch_idx, dataloader_idx)
+        self._batches_done += 1
+        if trainer.progress_bar_callback is not None:
+            return
+        total = sum(int(n) for n in trainer.num_predict_batches if n != float("inf"))
+        step = max(1, total // 10)
+        if total and (self._batches_done % step == 0 or self._batches_done == total):
+            rank_zero_info(
+                f"predict: {self._batches_done}/{total} batches, {len(self._written)} "
+                f"predictions written to {self.output_dir}"
+            )
 
     def write_on_batch_end(
         self,
@@ -203,9 +239,20 @@ class PredictionWriter(BasePredictionWriter):
         return paths
 
     def on_predict_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        logger.info(
-            "rank %d wrote %d predictions to %s",
-            trainer.global_rank,
-            len(self._written),
-            self.output_dir,
-        )
+        rank = f" (rank 0 of {trainer.world_size})" if trainer.world_size > 1 else ""
+        rank_zero_info(f"wrote {len(self._written)} predictions{rank} to {self.output_dir}")
+
+
+def describe_inference(pl_module: Any, size: tuple[int, int]) -> str:
+    """One line: whole-frame or tiled inference of ``pl_module`` on ``(H, W)`` frames."""
+    tiler = getattr(pl_module, "tiler", None)
+    height, width = size
+    if tiler is None:
+        return f"predict: {height}x{width} frames, whole-frame inference (no tiling)"
+    tiles = len(tiler.offsets(height, width))
+    (tile_h, tile_w), (stride_h, stride_w) = tiler.tile_size, tiler.stride
+    return (
+        f"predict: {height}x{width} frames in {tiles} tiles of {tile_h}x{tile_w} (stride "
+        f"{stride_h}x{stride_w}) per pair, the run's model.init_args.tile_size/tile_stride; "
+        "override them (null for whole frames) to change it"
+    )

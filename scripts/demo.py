@@ -51,14 +51,14 @@ def geovit(*args: str) -> None:
         raise SystemExit(f"demo: 'geovit {args[0]}' failed with exit code {result.returncode}")
 
 
-def versions(log_root: Path) -> set[Path]:
-    """The ``version_*`` run folders under a CSVLogger's ``save_dir/name``."""
-    return set(log_root.glob("version_*")) if log_root.is_dir() else set()
+def versions(log_root: Path, pattern: str = "version_*") -> set[Path]:
+    """The ``version_*`` log folders of a run (``eval/validate_*``: its evaluations)."""
+    return set(log_root.glob(pattern)) if log_root.is_dir() else set()
 
 
-def new_version(log_root: Path, before: set[Path], what: str) -> Path:
-    """The single run folder that appeared since ``before``."""
-    created = sorted(versions(log_root) - before)
+def new_version(log_root: Path, before: set[Path], what: str, pattern: str = "version_*") -> Path:
+    """The single log folder that appeared since ``before``."""
+    created = sorted(versions(log_root, pattern) - before)
     if len(created) != 1:
         raise SystemExit(f"demo: expected one new run folder of {what} in {log_root}, "
                          f"found {[str(p) for p in created]}")  # fmt: skip
@@ -133,18 +133,21 @@ def main() -> int:
     log_root = ROOT / logger["save_dir"] / logger["name"]
     start = time.perf_counter()
 
+    if any((log_root / "checkpoints").glob("*.ckpt")):  # one run per folder: start afresh
+        print(f"demo: removing the previous demo run {log_root}", flush=True)
+        shutil.rmtree(log_root)
     before = versions(log_root)
     geovit("fit", "--config", str(config), "--trainer.enable_progress_bar", "false")
     run = new_version(log_root, before, "geovit fit")
-    checkpoint = best_checkpoint(run)
+    checkpoint = best_checkpoint(log_root)
     fit_epe = last_logged(run / "metrics.csv", EPE_KEY)
 
     zero_epe, samples = zero_flow_epe(ROOT / config)
 
-    before = versions(log_root)
+    before = versions(log_root, "eval/validate_*")
     geovit("validate", "--config", str(config), "--ckpt_path", str(checkpoint),
            "--trainer.enable_progress_bar", "false")  # fmt: skip
-    validation = new_version(log_root, before, "geovit validate")
+    validation = new_version(log_root, before, "geovit validate", "eval/validate_*")
     trained_epe = last_logged(validation / "metrics.csv", EPE_KEY)
 
     predictions = ROOT / out / "predictions"
@@ -171,7 +174,7 @@ def main() -> int:
         f"--ckpt_path {checkpoint.relative_to(ROOT)}",
         "validation_samples": samples,
         "fit_final_val_epe": fit_epe,
-        "run": str(run.relative_to(ROOT)),
+        "run": str(log_root.relative_to(ROOT)),
         "predictions": str(predictions.relative_to(ROOT)),
         "sintel_alley_1_frame_0001_epe": sintel_epe,
         "seconds": round(time.perf_counter() - start, 1),
@@ -189,8 +192,9 @@ def main() -> int:
         print(f"  real Sintel alley_1 pair 1 (trained on synthetic only): EPE {trained:.2f} px, "
               f"zero flow {zero:.2f} px")  # fmt: skip
     print(f"  checkpoint     {summary['checkpoint']}")
-    print(f"  logs           {summary['run']}/metrics.csv (curves: geovit compare {run.parent})")
-    print(f"  visualisations {summary['run']}/visualisations, {summary['predictions']}")
+    print(f"  logs           {run.relative_to(ROOT)}/metrics.csv "
+          f"(curves: geovit compare {summary['run']})")  # fmt: skip
+    print(f"  visualisations {run.relative_to(ROOT)}/visualisations, {summary['predictions']}")
     print(f"  summary        {out / 'summary.json'}")
     print(f"  reproduce      {summary['validate_command']}")
     if not ratio < 0.5:

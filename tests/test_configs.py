@@ -23,6 +23,7 @@ import pytest
 import yaml
 
 from geovit.cli import main
+from geovit.runs import checkpoint_dir, run_folder
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = REPO_ROOT / "configs"
@@ -214,7 +215,9 @@ def test_trainer_and_checkpoint_outputs_are_per_stage(name: str) -> None:
         assert logger[0]["init_args"]["save_dir"] == f"outputs/{group}"
         assert logger[0]["init_args"]["name"] == stage
         assert config["trainer"]["default_root_dir"] == f"outputs/{name}"
-        assert config["checkpoint"]["dirpath"] == f"outputs/{name}/checkpoints"
+        assert config["checkpoint"]["dirpath"] is None  # = the run folder's checkpoints/
+        assert run_folder(config) == Path(f"outputs/{name}")
+        assert checkpoint_dir(config) == Path(f"outputs/{name}/checkpoints")
         assert config["checkpoint"]["every_n_train_steps"] == 1000
     else:
         assert logger[0]["init_args"]["name"] == stage and config["trainer"]["accelerator"] == "cpu"

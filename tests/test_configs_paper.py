@@ -15,6 +15,7 @@ import pytest
 from test_configs import EVALS, STAGES, parse
 
 from geovit.metrics import DepthMetrics, FlowMetrics, StereoMetrics
+from geovit.runs import checkpoint_dir
 
 TILE_STRIDE = 224  # paper: "a standard tiling scheme with a stride step of 224"
 MAE_ST = "$GEOVIT_WEIGHTS/mae_st/vit_l/k400_400ep_rep4_mr9_16x4.pyth"
@@ -180,7 +181,7 @@ def test_stage_starts_from_the_previous_stage(name: str) -> None:
         assert (model["pretrained"], model["pretrained_format"]) == (MAE_ST, "mae_st")
         assert model["init_from"] is None
     else:
-        previous = parse(row.start)["checkpoint"]["dirpath"]
+        previous = checkpoint_dir(parse(row.start)).as_posix()
         assert model["init_from"] == f"{previous}/last.ckpt"
         assert model["pretrained"] is None  # the weights come from init_from
 
@@ -226,7 +227,7 @@ def test_evaluation_config_tiles_and_sets(name: str) -> None:
     tile = EVALUATION_TILES[name]
     assert (None if model["tile_size"] is None else tuple(model["tile_size"])) == tile
     assert model["tile_stride"] == (None if tile is None else TILE_STRIDE)
-    assert model["init_from"] == f"{parse(base)['checkpoint']['dirpath']}/last.ckpt"
+    assert model["init_from"] == f"{checkpoint_dir(parse(base)).as_posix()}/last.ckpt"
     assert model["pretrained"] is None
 
 

@@ -23,6 +23,7 @@ from backbone_fakes import FAKES
 from test_configs import UNAVAILABLE, cli_argv, compositions, config_args, parse
 
 from geovit.cli import main
+from geovit.runs import checkpoint_dir
 
 pytestmark = pytest.mark.slow
 
@@ -157,9 +158,11 @@ def test_stage_chain_runs_through_the_configured_checkpoints(
         config = parse(name)
         fake_weights(config, tmp_path / "weights")
         extra = tiny_overrides(config, tmp_path / name, keep_init_from=True)
+        # the logs go to tmp_path / name; the checkpoints stay where the next stage looks
+        extra += ["--checkpoint.dirpath", checkpoint_dir(config).as_posix()]
         run("fit", (name,), [*extra, *(one_step if writes else ["--trainer.fast_dev_run", "1"])])
         if writes:
-            assert (tmp_path / config["checkpoint"]["dirpath"] / "last.ckpt").is_file(), name
+            assert (tmp_path / checkpoint_dir(config) / "last.ckpt").is_file(), name
         start = config["model"]["init_args"]["init_from"]
         if start is not None:
             reports = [

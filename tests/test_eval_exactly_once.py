@@ -74,8 +74,9 @@ def dumps(root: Path, stage: str, world: int) -> list[dict]:
 
 
 def csv_rows(root: Path) -> list[dict[str, str]]:
-    """The rows of the run's CSVLogger ``metrics.csv`` (written by rank 0 only)."""
-    (path,) = root.glob("flow_synthetic_warping/version_*/metrics.csv")
+    """The rows of the run's CSVLogger ``metrics.csv`` (written by rank 0 only): the fit's
+    ``version_0``, or the evaluation's ``eval/<command>_<stamp>`` folder."""
+    (path,) = root.glob("flow_synthetic_warping/**/metrics.csv")
     with path.open() as handle:
         return list(csv.DictReader(handle))
 
@@ -249,15 +250,16 @@ def test_two_process_evaluation_equals_one_process(
     assert_same_metrics(ranks[0]["metrics"], one_process[stage], stage)
     (row,) = csv_rows(tmp_path)
     assert float(row[f"{stage}/synthetic/samples"]) == SIZE
-    # the result table Lightning prints from the dict trainer.validate/test returns
-    assert re.search(rf"{stage}/synthetic/samples\s*│\s*7\.0\s*│", result.stdout), result.stdout
+    # the results table (a row per set) printed from the metrics of the whole set
+    assert re.search(r"│ synthetic +│.*│ +7 │", result.stdout), result.stdout
     assert "sync_dist=True" not in result.stderr  # values are synced once, by the metric
 
 
 @pytest.mark.slow
 def test_lightning_distributed_sampler_is_refused_over_two_processes(tmp_path: Path) -> None:
     args = [*cli_args("validate", tmp_path, devices=2, eval_batch_size=2),
-            "--trainer.use_distributed_sampler", "true"]  # fmt: skip
+            "--trainer.use_distributed_sampler", "true",
+            "--allow_random_weights", "true"]  # fmt: skip
     result = run_two_processes(args, tmp_path)
     assert result.returncode != 0
     message = (

@@ -328,7 +328,7 @@ def test_checkpoint_of_a_real_geovit_fit_run(
         "data.init_args.batch_size": 2,
     }
     run(["fit", "--config", str(demo), *(f"--{k}={v}" for k, v in overrides.items())])
-    (ckpt,) = tmp_path.glob("outputs/demo/flow_synthetic_warping/version_*/checkpoints/last.ckpt")
+    (ckpt,) = tmp_path.glob("outputs/demo/flow_synthetic_warping/checkpoints/last.ckpt")
     root = fake_tree("sintel", tmp_path / "data")
     assert submit(ckpt, root, tmp_path / "out", "sintel", "--allow-partial") == 0
     assert len(files_under(tmp_path / "out")) == 6

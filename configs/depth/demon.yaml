@@ -24,8 +24,7 @@ trainer:
   logger:
     - class_path: lightning.pytorch.loggers.CSVLogger
       init_args: {save_dir: outputs/depth, name: demon}
-checkpoint:
-  dirpath: outputs/depth/demon/checkpoints
+checkpoint:  # dirpath: the run folder save_dir/name + /checkpoints (geovit/runs.py)
   every_n_train_steps: 1000
   monitor: val/sun3d/abs_rel
   mode: min

@@ -7,12 +7,7 @@
 #
 # Evaluates outputs/depth/demon/checkpoints/last.ckpt (init_from). Paper (Abs Rel / Sq Rel /
 # RMSE / RMSE log): RGBD-SLAM 0.106 / 0.204 / 0.508 / 0.171; SUN3D 0.095 / 0.068 / 0.552 /
-# 0.124. Logs to outputs/depth/eval_demon/.
-trainer:
-  default_root_dir: outputs/depth/eval_demon
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: outputs/depth, name: eval_demon}
+# 0.124. Writes into the stage's run folder, outputs/depth/demon/eval/<command>_<stamp>/.
 model:
   init_args:
     pretrained: null

@@ -10,13 +10,9 @@
 # ablation add its file before this one and point init_from at that run, e.g.
 #   ... --config configs/ablations/iters_12.yaml --config configs/flow/eval_cross_dataset.yaml \
 #       --model.init_args.init_from outputs/ablations/iters_12/things/checkpoints/last.ckpt
-# Logs to outputs/flow/eval_cross_dataset/. Paper C+T numbers: Sintel clean 0.69, final 1.78,
-# KITTI EPE 3.15, F1-all 11.45.
-trainer:
-  default_root_dir: outputs/flow/eval_cross_dataset
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: outputs/flow, name: eval_cross_dataset}
+# Writes into the stage's run folder, outputs/flow/things/eval/<command>_<stamp>/ (metrics.csv,
+# config.yaml, pictures). Paper C+T numbers: Sintel clean 0.69, final 1.78, KITTI EPE 3.15,
+# F1-all 11.45.
 model:
   init_args:
     pretrained: null

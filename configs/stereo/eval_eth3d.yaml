@@ -7,12 +7,8 @@
 #   geovit test --config configs/stereo/mix.yaml --config configs/stereo/eval_eth3d.yaml
 #
 # Evaluates outputs/stereo/mix/checkpoints/last.ckpt (init_from; override it for another run).
-# Logs to outputs/stereo/eval_eth3d/.
-trainer:
-  default_root_dir: outputs/stereo/eval_eth3d
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: outputs/stereo, name: eval_eth3d}
+# Writes into the stage's run folder, outputs/stereo/mix/eval/<command>_<stamp>/ (metrics.csv,
+# config.yaml, pictures; predict: predictions/).
 model:
   init_args:
     pretrained: null

@@ -41,10 +41,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _not_a_checkpoint(path: Path) -> str | None:
+    """Why ``path`` cannot be a ``torch.save`` file (a zip archive, or a legacy pickle that
+    starts with the pickle protocol opcode), or None when it may be one."""
+    if not path.is_file():
+        return None  # read_checkpoint names the missing file
+    with path.open("rb") as file:
+        head = file.read(4)
+    if head.startswith(b"PK") or head[:1] == b"\x80":
+        return None
+    return (
+        f"not a PyTorch checkpoint: {path} (neither the zip archive of torch.save nor a "
+        f"pickle; it starts with {head!r})"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the converter; returns 0 on success, 1 on a checkpoint error (message on stderr)."""
+    """Run the converter; returns 0 on success, 2 on a checkpoint error (message on stderr)."""
     args = build_parser().parse_args(argv)
     try:
+        problem = _not_a_checkpoint(args.input)
+        if problem is not None:
+            raise CheckpointError(problem)
         state_dict = read_checkpoint(args.input)
         converted = convert_checkpoint(
             state_dict,
@@ -58,8 +76,10 @@ def main(argv: list[str] | None = None) -> int:
         encoder = VideoViT(**kwargs)  # type: ignore[arg-type]
         report = apply_converted(encoder, converted)
     except (CheckpointError, FileNotFoundError) as err:
-        print(f"geovit convert-checkpoint: error: {err}", file=sys.stderr)
-        return 1
+        # the format hint is shared with the config's pretrained_format: here it is --format
+        message = str(err).replace("pass format= one of", "pass --format, one of")
+        print(f"geovit convert-checkpoint: error: {message}", file=sys.stderr)
+        return 2
     args.output.parent.mkdir(parents=True, exist_ok=True)
     torch.save(encoder.state_dict(), args.output)
     # The full report is this tool's output, so it goes to stdout (the loader logs one line).

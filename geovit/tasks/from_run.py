@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 
+from geovit.runs import CONFIG_NAME
 from geovit.tasks.base import GeometryTask
 from geovit.tasks.init_from import CheckpointError, load_weights
 
@@ -23,15 +24,46 @@ class RunError(ValueError):
     """A run's config or checkpoint cannot rebuild the model; the message names the file."""
 
 
+def _version(config: Path) -> int:
+    number = config.parent.name.removeprefix("version_")
+    return int(number) if number.isdigit() else -1
+
+
 def find_config(ckpt: Path) -> Path:
-    """The run's ``config.yaml`` for ``ckpt``: ``<ckpt dir>/../config.yaml`` (LightningCLI's
-    run folder holding ``checkpoints/``), else ``<ckpt dir>/config.yaml``."""
-    candidates = [ckpt.parent.parent / "config.yaml", ckpt.parent / "config.yaml"]
+    """The run's ``config.yaml`` for ``ckpt``, a checkpoint file or a run folder.
+
+    The one place that finds a run's config (``geovit submit``, :func:`load_task` callers).
+    Looked at, in order (see :mod:`geovit.runs` for the layout):
+
+    * a run folder ``RUN``: ``RUN/config.yaml``;
+    * a checkpoint ``RUN/checkpoints/X.ckpt``: ``RUN/config.yaml`` (the folder above the
+      checkpoint folder), then ``config.yaml`` beside the checkpoint;
+    * runs of the older layout, with the config in the logger's version folder beside
+      ``checkpoints/``: the newest ``version_N/config.yaml`` there.
+
+    Evaluation folders (``RUN/eval/...``) are never looked at: their config is an
+    evaluation's.
+
+    Raises:
+        RunError: none of them exists (names the places looked at).
+    """
+    ckpt = Path(ckpt)
+    if ckpt.is_dir():
+        candidates = [ckpt / CONFIG_NAME]
+        legacy_root = ckpt
+    else:
+        candidates = [ckpt.parent.parent / CONFIG_NAME, ckpt.parent / CONFIG_NAME]
+        legacy_root = ckpt.parent.parent
     for path in candidates:
         if path.is_file():
             return path
+    legacy = sorted(legacy_root.glob(f"version_*/{CONFIG_NAME}"), key=_version)
+    if legacy:
+        return legacy[-1]
+    looked = [*map(str, candidates), str(legacy_root / "version_*" / CONFIG_NAME)]
+    what = "run folder" if ckpt.is_dir() else "--ckpt"
     raise RunError(
-        f"no config.yaml found for --ckpt {ckpt} (looked at {', '.join(map(str, candidates))}); "
+        f"no config.yaml found for {what} {ckpt} (looked at {', '.join(looked)}); "
         "pass --config with the run's config (or the stage configs it was trained with)"
     )
 

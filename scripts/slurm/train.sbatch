@@ -23,9 +23,11 @@ cd "${SLURM_SUBMIT_DIR:-.}"
 mkdir -p outputs/slurm
 : "${GEOVIT_DATA:?export GEOVIT_DATA=/path/to/datasets before sbatch}"
 
+# the stage config first: the preset only changes its model/data blocks (geovit refuses the
+# other order, in which the stage would silently reset the preset's batch size)
 srun .venv/bin/geovit fit \
-  --config configs/trainer/multinode.yaml \
   --config "$config" \
+  --config configs/trainer/multinode.yaml \
   --trainer.num_nodes "$SLURM_NNODES" \
   --trainer.devices "$SLURM_NTASKS_PER_NODE" \
   "$@"

@@ -1,0 +1,237 @@
+"""The option parser of ``geovit fit | validate | test | predict``: one-line errors, no
+abbreviations, config files in an order that works, visible environment variables.
+
+* :class:`GeoViTArgumentParser` ends every parse error with one line,
+  ``geovit COMMAND: error: ...`` (exit code 2), instead of jsonargparse's 60-line usage; an
+  unknown option names the closest valid ones (difflib). Abbreviated options
+  (``--trainer.max_step`` for ``--trainer.max_steps``) are refused, not guessed.
+* :func:`check_config_order`: a ``--config`` file that changes a ``model:`` or ``data:``
+  block without naming its ``class_path`` (an evaluation config, a trainer preset, an
+  ablation) only makes sense after a file that does; given first, it is refused in one line
+  (jsonargparse would otherwise fail with a Union dump, or silently let the later file win).
+* :func:`annotate_variables`: ``--print_config`` output gets ``# = /data/Sintel`` after each
+  ``$GEOVIT_DATA/Sintel`` (the printed config stays reusable on another machine).
+* :func:`unset_variables`: the options whose value names an environment variable that is
+  not set, for one clear error before anything is built.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import difflib
+import os
+import re
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import yaml
+from lightning.pytorch.cli import LightningArgumentParser
+
+#: the subcommand being parsed, for the ``geovit COMMAND: error:`` prefix of nested parsers
+COMMAND: contextvars.ContextVar[str] = contextvars.ContextVar("geovit_command", default="")
+#: the arguments being parsed (nested parsers see only their part)
+ARGV: contextvars.ContextVar[tuple[str, ...]] = contextvars.ContextVar("geovit_argv", default=())
+_VARIABLE = re.compile(r"\$(\w+)|\$\{(\w+)\}")
+_UNKNOWN_KEY = re.compile(r"(?:Option|option) '([^']+)'")
+
+
+class OptionError(ValueError):
+    """A command line or config file that cannot be parsed; the message is one line."""
+
+
+def _one_line(text: str) -> str:
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+def _options(parser: Any) -> list[str]:
+    """Every long option string of ``parser`` (``--trainer.max_steps``, ...)."""
+    return sorted(
+        option
+        for option in getattr(parser, "_option_string_actions", {})
+        if option.startswith("--") and not option.endswith((".help", "--help"))
+    )
+
+
+def closest(name: str, candidates: Sequence[str], *, count: int = 3) -> list[str]:
+    """The ``count`` closest ``candidates`` to ``name`` (difflib ratio >= 0.6)."""
+    return difflib.get_close_matches(name, list(candidates), n=count, cutoff=0.6)
+
+
+def _given(key: str, argv: Sequence[str]) -> str | None:
+    """The command-line option ending in ``.key`` / ``--key`` that the user typed, if any."""
+    for arg in argv:
+        option = arg.split("=", 1)[0]
+        if option.startswith("--") and (option == f"--{key}" or option.endswith(f".{key}")):
+            return option
+    return None
+
+
+def class_parameters(class_path: str) -> list[str]:
+    """The constructor parameters of ``class_path`` (through ``**kwargs`` to its bases)."""
+    import importlib
+    import inspect
+
+    module, _, name = class_path.rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError, ValueError):
+        return []
+    found: list[str] = []
+    for klass in getattr(cls, "__mro__", ()):
+        if klass is object:
+            break
+        try:
+            parameters = inspect.signature(klass.__init__).parameters.values()
+        except (TypeError, ValueError):
+            break
+        found += [
+            p.name
+            for p in parameters
+            if p.name != "self" and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)
+        ]
+        if not any(p.kind is p.VAR_KEYWORD for p in parameters):
+            break
+    return sorted(set(found))
+
+
+def describe_error(message: str, ex: BaseException | None, parser: Any, argv: Sequence[str]) -> str:
+    """One line for a jsonargparse parse error: the option, what is wrong, the closest names."""
+    from geovit.lightning_cli import root_cause
+
+    message = _one_line(message)
+    if message.startswith("unrecognized arguments:"):
+        unknown = [arg.split("=", 1)[0] for arg in message.split(":", 1)[1].split()]
+        options = [arg for arg in unknown if arg.startswith("-")] or unknown
+        near = closest(options[0], _options(parser)) if options else []
+        hint = f"; did you mean {' or '.join(near)}?" if near else " (see --help)"
+        return f"unknown option {' '.join(options)}{hint}"
+    match = _UNKNOWN_KEY.search(message)
+    if match and "not accepted" in message:
+        key = match.group(1).rsplit(".", 1)[-1]
+        typed = _given(key, argv)
+        names = [option.removeprefix("--").rsplit(".", 1)[-1] for option in _options(parser)]
+        classes = re.findall(r"class_path '([\w.]+)'", message)
+        if classes:  # a class's option, inside jsonargparse's Union report
+            names = class_parameters(classes[-1])
+        near = closest(key, sorted(set(names)))
+        where = typed or f"option {key!r} (in a --config file)"
+        if near and typed:
+            near = [typed[: -len(key)] + name for name in near]
+        hint = f"; did you mean {' or '.join(near)}?" if near else ""
+        return f"unknown option {where}{hint}"
+    required = re.fullmatch(r"the following arguments are required: (model|data)", message)
+    if required:
+        name = required.group(1)
+        return (
+            f"no {name}: give a --config that defines {name}.class_path (a stage or demo "
+            "config, or a run's RUN/config.yaml) before any config that only changes it"
+        )
+    cause = root_cause(ex) if ex is not None else None
+    text = _one_line(str(cause)) if cause is not None and cause is not ex else message
+    return re.sub(r'Parser key "([^"]+)":\s*', lambda m: f"--{m.group(1)}: ", text)
+
+
+class GeoViTArgumentParser(LightningArgumentParser):
+    """LightningCLI's parser with one-line errors and no abbreviated options."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str, ex: Exception | None = None) -> NoReturn:
+        if not self.exit_on_error:
+            super().error(message, ex)
+        parser = getattr(ex, "subcommand_parser", None) or self
+        argv = list(ARGV.get() or sys.argv[1:])
+        line = describe_error(message, ex, parser, argv)
+        command = COMMAND.get()
+        sys.stderr.write(f"geovit{' ' + command if command else ''}: error: {line}\n")
+        self.exit(2)
+
+
+# ------------------------------------------------------------------- config file order
+
+
+def config_files(argv: Sequence[str]) -> list[str]:
+    """The ``--config`` / ``-c`` values of a subcommand's arguments, in order."""
+    files, args = [], list(argv)
+    for index, arg in enumerate(args):
+        if arg in ("--config", "-c") and index + 1 < len(args):
+            files.append(args[index + 1])
+        elif arg.startswith("--config="):
+            files.append(arg.split("=", 1)[1])
+    return files
+
+
+def check_config_order(argv: Sequence[str]) -> None:
+    """Refuse a ``--config`` that changes ``model``/``data`` before any file names its class.
+
+    Raises:
+        OptionError: a missing or unreadable file, or a partial ``model:``/``data:`` block
+            given before the file that defines it (names both and the order that works).
+    """
+    defined: dict[str, str] = {}
+    for name in config_files(argv):
+        path = Path(name)
+        if not path.is_file():
+            raise OptionError(f"--config {name}: no such file ({path.resolve()})")
+        try:
+            content = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            raise OptionError(f"--config {name} is not valid YAML: {_one_line(err)}") from err
+        if not isinstance(content, dict):
+            raise OptionError(f"--config {name}: expected a mapping of options, got {content!r}")
+        for section in ("model", "data"):
+            block = content.get(section)
+            if not isinstance(block, dict):
+                continue
+            if "class_path" in block:
+                defined.setdefault(section, name)
+            elif section not in defined:
+                raise OptionError(
+                    f"--config {name} changes {section}.init_args but names no "
+                    f"{section}.class_path, and no --config before it does: give the config "
+                    f"that defines the {section} first (a stage or RUN/config.yaml), e.g. "
+                    f"--config configs/flow/things.yaml --config {name}"
+                )
+
+
+# ------------------------------------------------------------------ environment variables
+
+
+def _variables(text: str) -> Iterator[str]:
+    for match in _VARIABLE.finditer(text):
+        yield match.group(1) or match.group(2)
+
+
+def annotate_variables(text: str, environ: Mapping[str, str] | None = None) -> str:
+    """``--print_config`` output with the expansion of every ``$VAR`` line as a comment."""
+    environ = os.environ if environ is None else environ
+    lines = []
+    for line in text.splitlines():
+        names = list(_variables(line)) if "#" not in line else []
+        if names:
+            missing = [name for name in names if name not in environ]
+            if missing:
+                line += f"  # ${missing[0]} is not set"
+            else:
+                value = line.split(":", 1)[1].strip().strip("'\"") if ":" in line else line
+                line += f"  # = {os.path.expandvars(value)}"
+        lines.append(line)
+    return "\n".join(lines) + ("\n" if text.endswith("\n") else "")
+
+
+def unset_variables(tree: Any, prefix: str = "") -> list[tuple[str, str, str]]:
+    """``(option, value, variable)`` for each string value naming an unset ``$VARIABLE``."""
+    found: list[tuple[str, str, str]] = []
+    if isinstance(tree, Mapping):
+        for key, value in tree.items():
+            found += unset_variables(value, f"{prefix}.{key}" if prefix else str(key))
+    elif isinstance(tree, list | tuple):
+        for index, value in enumerate(tree):
+            found += unset_variables(value, f"{prefix}[{index}]")
+    elif isinstance(tree, str):
+        found += [(prefix, tree, name) for name in _variables(tree) if name not in os.environ]
+    return found

@@ -1,0 +1,207 @@
+"""Where a ``geovit`` Lightning command reads and writes, decided right after parsing.
+
+:func:`plan_run` applies the run-folder layout of :mod:`geovit.runs` to a parsed subcommand
+config (a jsonargparse ``Namespace``, changed in place before anything is built):
+
+* ``fit``: ``checkpoint.dirpath`` defaults to ``RUN/checkpoints``; ``--ckpt_path last`` is
+  the newest ``last.ckpt`` there (an error when there is none, instead of Lightning's
+  warning and a silent fresh start); a new run into a folder that already holds another
+  run's checkpoints is refused (resume it, or train elsewhere).
+* ``validate | test | predict``: the loggers, ``default_root_dir`` (pictures, the config) and
+  the default prediction writer go to a new ``RUN/eval/<command>_<stamp>`` folder, never to
+  the run's own files; ``--ckpt_path last`` resolves as for ``fit``; a model with no trained
+  weights (no ``--ckpt_path``, ``init_from`` or ``pretrained``) is refused unless
+  ``--allow_random_weights true``; ``predict`` keeps no predictions in memory unless
+  ``--return_predictions true``.
+* any command: an option naming an unset ``$VARIABLE`` is refused, naming both.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lightning.pytorch import Trainer
+from lightning.pytorch.cli import LightningArgumentParser, SaveConfigCallback
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
+
+from geovit import runs
+from geovit.cli_parser import unset_variables
+from geovit.tasks.init_from import CheckpointError
+
+
+class RunFolderError(ValueError):
+    """The command's run folder or weights do not allow it to run; the message says why."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """What :func:`plan_run` decided."""
+
+    subcommand: str
+    #: the run folder RUN
+    run: Path
+    #: the evaluation folder (validate / test / predict), else None
+    evaluation: Path | None = None
+
+
+def _get(namespace: Any, key: str, default: Any = None) -> Any:
+    getter = getattr(namespace, "get", None)
+    return getter(key, default) if callable(getter) else default
+
+
+def refuse_unset_variables(config: dict[str, Any]) -> None:
+    """Raise :class:`RunFolderError` for the first option that names an unset variable."""
+    for option, value, variable in unset_variables(config):
+        raise RunFolderError(
+            f"{option} is {value!r}, but the environment variable {variable} is not set: "
+            f"export {variable}=... (configs/README.md says what it must hold)"
+        )
+
+
+def resolve_last(folder: Path, subcommand: str) -> Path:
+    """The newest ``last.ckpt`` in the run's checkpoint folder, for ``--ckpt_path last``.
+
+    Raises:
+        CheckpointError: no ``last.ckpt`` there (names the folder and what to do).
+    """
+    found = runs.newest_last_checkpoint(folder)
+    if found is None:
+        hint = (
+            "leave --ckpt_path out to start this run"
+            if subcommand == "fit"
+            else "train the run first, or give --ckpt_path FILE"
+        )
+        raise CheckpointError(f"--ckpt_path last: no last.ckpt in {folder}; {hint}")
+    rank_zero_info(f"--ckpt_path last: {found}")
+    return found
+
+
+def _refuse_taken(folder: Path, *, explicit: bool) -> None:
+    """A new ``fit`` must not mix its checkpoints (and config, logs) with another run's."""
+    taken = sorted(path.name for path in folder.glob("*.ckpt")) if folder.is_dir() else []
+    if taken:
+        elsewhere = "--trainer.logger.init_args.name NAME"
+        if explicit:
+            elsewhere += " --checkpoint.dirpath DIR"
+        raise RunFolderError(
+            f"{folder} already holds the checkpoints of another run ({', '.join(taken[:3])}"
+            f"{', ...' if len(taken) > 3 else ''}): resume it with --ckpt_path last, train a "
+            f"new run elsewhere ({elsewhere}), or delete {folder.parent}"
+        )
+
+
+def _plan_fit(config: Any, plain: dict[str, Any]) -> RunPlan:
+    if _get(config, "allow_random_weights"):
+        raise RunFolderError(
+            "--allow_random_weights is for validate/test/predict; fit trains what it starts from"
+        )
+    folder = runs.checkpoint_dir(plain)
+    explicit = bool(_get(config.checkpoint, "dirpath"))
+    config.checkpoint.dirpath = str(folder)
+    run = runs.run_folder(plain)
+    ckpt_path = _get(config, "ckpt_path")
+    if ckpt_path == "last":
+        config.ckpt_path = str(resolve_last(folder, "fit"))
+    elif ckpt_path is None and not _get(config.trainer, "fast_dev_run"):
+        _refuse_taken(folder, explicit=explicit)
+    if folder.parent.resolve() != run.resolve():
+        rank_zero_warn(
+            f"checkpoint.dirpath {folder} is not in the run folder {run} (the logger's "
+            f"save_dir/name): the run's config.yaml is written to both {run} and {folder.parent}"
+        )
+    return RunPlan("fit", run)
+
+
+def _redirect_loggers(config: Any, folder: Path) -> None:
+    """Point every CSV/TensorBoard logger at ``folder`` (``save_dir/name/version``)."""
+    logger = _get(config.trainer, "logger")
+    entries = logger if isinstance(logger, list) else [logger]
+    for entry in entries:
+        if entry is None or isinstance(entry, bool):
+            continue
+        if runs._is_folder_logger(_get(entry, "class_path")) and _get(entry, "init_args"):
+            entry.init_args.save_dir = str(folder.parent.parent)
+            entry.init_args.name = folder.parent.name
+            entry.init_args.version = folder.name
+
+
+def _plan_evaluation(config: Any, plain: dict[str, Any], subcommand: str) -> RunPlan:
+    ckpt_path = _get(config, "ckpt_path")
+    if ckpt_path == "last":
+        config.ckpt_path = str(resolve_last(runs.checkpoint_dir(plain), subcommand))
+    elif ckpt_path == "best":
+        raise CheckpointError(
+            "--ckpt_path best is known only inside the fit that saved it; give the file "
+            "(RUN/checkpoints/step*.ckpt is the monitored best, last.ckpt the newest) or last"
+        )
+    model = _get(_get(config, "model"), "init_args")
+    weights = [_get(model, "init_from"), _get(model, "pretrained")]
+    if not ckpt_path and not any(weights) and not _get(config, "allow_random_weights"):
+        raise RunFolderError(
+            f"{subcommand} would score a model with random weights: no --ckpt_path and no "
+            "model.init_args.init_from or pretrained; give --ckpt_path RUN/checkpoints/last.ckpt "
+            "(or last), or --allow_random_weights true to evaluate the untrained model"
+        )
+    run = runs.run_folder(plain)
+    folder = runs.evaluation_folder(run, subcommand)
+    os.environ.setdefault(runs.EVAL_FOLDER_ENV, str(folder))
+    folder.mkdir(parents=True, exist_ok=True)
+    _redirect_loggers(config, folder)
+    config.trainer.default_root_dir = str(folder)
+    if subcommand == "predict" and _get(config, "return_predictions") is None:
+        config.return_predictions = False  # the CLI drops them; a writer saves them instead
+    return RunPlan(subcommand, run, folder)
+
+
+def plan_run(config: Any, subcommand: str) -> RunPlan:
+    """Apply the run-folder rules (module docstring) to one subcommand's parsed config.
+
+    Raises:
+        RunFolderError, CheckpointError: the one-line reasons the command cannot run.
+    """
+    plain = config.as_dict()
+    refuse_unset_variables(plain)
+    if subcommand == "fit":
+        return _plan_fit(config, plain)
+    return _plan_evaluation(config, plain, subcommand)
+
+
+def remove_if_empty(folder: str | Path) -> None:
+    """Remove an evaluation folder (and an empty ``eval/`` above it) that nothing wrote to."""
+    path = Path(folder)
+    for candidate in (path, path.parent):
+        try:
+            candidate.rmdir()  # only succeeds when empty
+        except OSError:
+            return
+
+
+class LogConfigCallback(SaveConfigCallback):
+    """Writes the resolved config where the run layout says (:mod:`geovit.runs`) and logs it
+    to every logger, so a wandb run shows exactly what produced it.
+
+    ``fit``: ``RUN/config.yaml`` (and beside the checkpoint folder, if that is elsewhere),
+    rewritten on a resume. ``validate | test | predict``: ``config.yaml`` in the evaluation
+    folder (``trainer.default_root_dir``), so an evaluation never replaces the run's config,
+    with or without a logger.
+    """
+
+    def __init__(self, parser: LightningArgumentParser, config: Any, **kwargs: Any) -> None:
+        super().__init__(parser, config, **{**kwargs, "save_to_log_dir": False})
+
+    def save_config(self, trainer: Trainer, pl_module: Any, stage: str) -> None:
+        plain = self.config.as_dict()
+        if stage == "fit":
+            folders = {runs.run_folder(plain), runs.checkpoint_dir(plain).parent}
+        else:
+            folders = {Path(trainer.default_root_dir)}
+        for folder in sorted(folders):
+            folder.mkdir(parents=True, exist_ok=True)
+            self.parser.save(self.config, folder / runs.CONFIG_NAME, skip_unset=False,
+                             overwrite=True, multifile=False)  # fmt: skip
+        config = self.parser.dump(self.config, skip_unset=False)
+        for experiment_logger in trainer.loggers:
+            experiment_logger.log_hyperparams({"resolved_config": config})
