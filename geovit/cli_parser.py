@@ -111,14 +111,21 @@ def describe_error(message: str, ex: BaseException | None, parser: Any, argv: Se
     if match and "not accepted" in message:
         key = match.group(1).rsplit(".", 1)[-1]
         typed = _given(key, argv)
-        names = [option.removeprefix("--").rsplit(".", 1)[-1] for option in _options(parser)]
         classes = re.findall(r"class_path '([\w.]+)'", message)
-        if classes:  # a class's option, inside jsonargparse's Union report
-            names = class_parameters(classes[-1])
+        owner = classes[-1] if classes else None  # a class's option, in a Union report
+        names = (
+            class_parameters(owner)
+            if owner
+            else [option.removeprefix("--").rsplit(".", 1)[-1] for option in _options(parser)]
+        )
         near = closest(key, sorted(set(names)))
-        where = typed or f"option {key!r} (in a --config file)"
-        if near and typed:
-            near = [typed[: -len(key)] + name for name in near]
+        of = f" of {owner}" if owner else ""
+        if typed:
+            where, near = f"{typed}{of}", [typed[: -len(key)] + name for name in near]
+        else:
+            top = re.match(r'Parser key "([^"]+)"', message)
+            under = f", under {top.group(1)}" if top else ""
+            where = f"{key!r}{of} (in a --config file{under})"
         hint = f"; did you mean {' or '.join(near)}?" if near else ""
         return f"unknown option {where}{hint}"
     required = re.fullmatch(r"the following arguments are required: (model|data)", message)

@@ -267,7 +267,8 @@ def unknown_config_key(tmp: Path, capsys) -> Message:
     config = tmp / "typo.yaml"
     config.write_text("model:\n  init_args:\n    lrr: 0.001\n")
     err = cli_refusal(capsys, ["fit", *tiny_args(tmp, "--config", str(config))])
-    return err, ["geovit.tasks.FlowTask", "Option 'lrr' is not accepted"]
+    return err, ["unknown option 'lrr' of geovit.tasks.FlowTask (in a --config file, under model)",
+                 "did you mean lr?"]  # fmt: skip
 
 
 def unknown_top_level_key(tmp: Path, capsys) -> Message:

@@ -50,8 +50,8 @@ def test_a_mistyped_option_names_the_closest_ones(capsys) -> None:
 def test_a_mistyped_model_option_names_the_class_parameter(capsys) -> None:
     line = one_line(capsys, "fit", "--config", str(DEMO), "--model.init_args.lrr", "3")
     assert line == (
-        "geovit fit: error: unknown option --model.init_args.lrr; did you mean "
-        "--model.init_args.lr?"
+        "geovit fit: error: unknown option --model.init_args.lrr of geovit.tasks.FlowTask; "
+        "did you mean --model.init_args.lr?"
     )
 
 

@@ -122,7 +122,10 @@ def test_config_runs_fast_dev_run(
     monkeypatch.setenv("GEOVIT_WEIGHTS", str(tmp_path / "weights"))
     fake_weights(config, tmp_path / "weights")
     out = tmp_path / "run"
-    run(subcommand, files, [*tiny_overrides(config, out), "--trainer.fast_dev_run", "1"])
+    # init_from is off (the tiny model fits no stage's checkpoint): evaluate random weights
+    untrained = ["--allow_random_weights", "true"] if subcommand != "fit" else []
+    fast = ["--trainer.fast_dev_run", "1"]
+    run(subcommand, files, [*tiny_overrides(config, out), *untrained, *fast])
     stage = "test" if subcommand == "test" else "val"
     pictures = sorted(p.name for p in out.rglob(f"visualisations/{stage}_synthetic_*.png"))
     assert pictures, f"{name}: no {stage} step ran (no visualisation under {out})"
