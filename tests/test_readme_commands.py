@@ -49,6 +49,7 @@ NET = "--model.init_args.model.init_args."
 SECTIONS = ("Quick tour", "Command line")
 #: the folders of the paper stages' runs (outputs/<task>/<stage>)
 PAPER_CONFIGS = re.compile(r"configs/(flow|stereo|depth)/")
+TASKS = ("geovit.tasks.FlowTask", "geovit.tasks.StereoTask", "geovit.tasks.DepthTask")
 
 
 def readme_commands(text: str, sections: tuple[str, ...] = SECTIONS) -> list[str]:
@@ -184,7 +185,10 @@ def _printed_config(argv: list[str]) -> dict:
         code = _geovit([*argv, "--print_config"] if "--print_config" not in argv else argv)
     assert code == 0, f"geovit {' '.join(argv)} does not parse"
     config = yaml.safe_load(out.getvalue())
-    assert config["model"]["class_path"].startswith("geovit.tasks.")
+    # a complete model: a task of the paper with its network (jsonargparse's lenient
+    # --print_config also prints the abstract base class when no config names one)
+    assert config["model"]["class_path"] in TASKS, config["model"]["class_path"]
+    assert config["model"]["init_args"]["model"]["class_path"] == "geovit.model.GeoViT"
     return config
 
 
