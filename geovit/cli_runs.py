@@ -18,7 +18,9 @@ config (a jsonargparse ``Namespace``, changed in place before anything is built)
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -167,6 +169,41 @@ def plan_run(config: Any, subcommand: str) -> RunPlan:
     if subcommand == "fit":
         return _plan_fit(config, plain)
     return _plan_evaluation(config, plain, subcommand)
+
+
+@contextlib.contextmanager
+def evaluation_folder_scope() -> Iterator[None]:
+    """Around one command: the evaluation folder it chooses (``$GEOVIT_EVAL_FOLDER``, set by
+    :func:`plan_run` for the DDP processes Lightning starts) is forgotten afterwards, removed
+    when empty, and removed when the command failed before logging anything. A folder the
+    process inherited from its parent is left to the parent."""
+    inherited = os.environ.get(runs.EVAL_FOLDER_ENV)
+    try:
+        yield
+    except BaseException:
+        chosen = os.environ.get(runs.EVAL_FOLDER_ENV) if inherited is None else None
+        if chosen:
+            discard_unfinished(chosen)
+        raise
+    finally:
+        if inherited is None:
+            chosen = os.environ.pop(runs.EVAL_FOLDER_ENV, None)
+            if chosen:
+                remove_if_empty(chosen)
+
+
+#: what an evaluation writes before its first batch (LogConfigCallback, the loggers)
+_SETUP_FILES = ("config.yaml", "hparams.yaml")
+
+
+def discard_unfinished(folder: str | Path) -> None:
+    """Remove the folder of an evaluation that failed before it logged anything: nothing in
+    it but the files written at setup."""
+    path = Path(folder)
+    if path.is_dir() and all(child.name in _SETUP_FILES for child in path.iterdir()):
+        for child in path.iterdir():
+            child.unlink()
+    remove_if_empty(path)
 
 
 def remove_if_empty(folder: str | Path) -> None:

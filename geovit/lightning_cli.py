@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -56,7 +55,7 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from datamodules.check import check_training_crops
 from datamodules.datamodule import GeometryDataModule
-from geovit import cli_output, runs
+from geovit import cli_output
 from geovit.cli_parser import (
     ARGV,
     COMMAND,
@@ -65,7 +64,13 @@ from geovit.cli_parser import (
     annotate_variables,
     check_config_order,
 )
-from geovit.cli_runs import LogConfigCallback, RunFolderError, RunPlan, plan_run, remove_if_empty
+from geovit.cli_runs import (
+    LogConfigCallback,
+    RunFolderError,
+    RunPlan,
+    evaluation_folder_scope,
+    plan_run,
+)
 from geovit.tasks import GeometryTask
 from geovit.tasks.depth import DepthTask
 from geovit.tasks.flow import FlowTask
@@ -312,8 +317,12 @@ class GeoViTCLI(LightningCLI):
     def _report(self, stage: str) -> None:
         plan = self.run_plan
         if self._print_results and self.trainer.is_global_zero:
-            title = f"{self.subcommand}: {self.config[self.subcommand].get('ckpt_path') or ''}"
-            cli_output.print_results(self.trainer.callback_metrics, stage, title=title.strip())
+            config = self.config[self.subcommand]
+            model = config.get("model")
+            init_args = model.get("init_args") if model is not None else None
+            weights = config.get("ckpt_path") or (init_args.get("init_from") if init_args else None)
+            title = f"{self.subcommand} of {weights or 'untrained weights'}"
+            cli_output.print_results(self.trainer.callback_metrics, stage, title=title)
         if plan is not None and plan.evaluation is not None:
             rank_zero_info(f"{self.subcommand}: config, logs and pictures in {plan.evaluation}")
 
@@ -368,7 +377,6 @@ def run(argv: list[str]) -> int:
     cli_output.quiet_lightning()
     command, rest = (argv[0], argv[1:]) if argv else ("", [])
     tokens = (COMMAND.set(command), ARGV.set(tuple(argv)))
-    inherited = os.environ.get(runs.EVAL_FOLDER_ENV)
     printed = io.StringIO()
     try:
         try:
@@ -376,7 +384,10 @@ def run(argv: list[str]) -> int:
         except OptionError as err:
             raise ConfigError(str(err)) from err
         print_config = any(arg.startswith("--print_config") for arg in rest)
-        with contextlib.redirect_stdout(printed) if print_config else contextlib.nullcontext():
+        with (
+            evaluation_folder_scope(),
+            contextlib.redirect_stdout(printed) if print_config else contextlib.nullcontext(),
+        ):
             GeoViTCLI(
                 model_class=GeometryTask,
                 datamodule_class=GeometryDataModule,
@@ -396,8 +407,4 @@ def run(argv: list[str]) -> int:
             sys.stdout.write(annotate_variables(printed.getvalue()))
         COMMAND.reset(tokens[0])
         ARGV.reset(tokens[1])
-        if inherited is None:  # this process chose the evaluation folder: tidy it up
-            chosen = os.environ.pop(runs.EVAL_FOLDER_ENV, None)
-            if chosen:
-                remove_if_empty(chosen)
     return 0

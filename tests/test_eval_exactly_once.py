@@ -250,6 +250,8 @@ def test_two_process_evaluation_equals_one_process(
     assert_same_metrics(ranks[0]["metrics"], one_process[stage], stage)
     (row,) = csv_rows(tmp_path)
     assert float(row[f"{stage}/synthetic/samples"]) == SIZE
+    # both processes wrote into one evaluation folder (the second inherits the first's choice)
+    assert len(list(tmp_path.glob("flow_synthetic_warping/eval/*"))) == 1
     # the results table (a row per set) printed from the metrics of the whole set
     assert re.search(r"│ synthetic +│.*│ +7 │", result.stdout), result.stdout
     assert "sync_dist=True" not in result.stderr  # values are synced once, by the metric

@@ -152,6 +152,17 @@ def test_allow_random_weights_evaluates_the_untrained_model(inside: Path) -> Non
     assert logged(folder / "metrics.csv")
 
 
+@pytest.mark.slow
+def test_a_failed_evaluation_leaves_no_folder(inside: Path, capsys) -> None:
+    before = set(RUN.glob("eval/*"))
+    missing = RUN / "checkpoints" / "nope.ckpt"
+    assert (
+        geovit("validate", "--config", str(RUN / "config.yaml"), "--ckpt_path", str(missing)) == 2
+    )
+    assert f"{missing}" in capsys.readouterr().err
+    assert set(RUN.glob("eval/*")) == before
+
+
 @pytest.mark.parametrize("command", ["fit", "validate"])
 def test_ckpt_path_last_without_a_checkpoint_is_an_error(
     command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
