@@ -9,7 +9,8 @@ config (a jsonargparse ``Namespace``, changed in place before anything is built)
   run's checkpoints is refused (resume it, or train elsewhere).
 * ``validate | test | predict``: the loggers, ``default_root_dir`` (pictures, the config) and
   the default prediction writer go to a new ``RUN/eval/<command>_<stamp>`` folder, never to
-  the run's own files; ``--ckpt_path last`` resolves as for ``fit``; a model with no trained
+  the run's own files (without a logger, ``RUN`` is the run of a ``RUN/checkpoints/X.ckpt``
+  given as ``--ckpt_path``); ``--ckpt_path last`` resolves as for ``fit``; a model with no trained
   weights (no ``--ckpt_path``, ``init_from`` or ``pretrained``) is refused unless
   ``--allow_random_weights true``; ``predict`` keeps no predictions in memory unless
   ``--return_predictions true``.
@@ -147,7 +148,13 @@ def _plan_evaluation(config: Any, plain: dict[str, Any], subcommand: str) -> Run
             "model.init_args.init_from or pretrained; give --ckpt_path RUN/checkpoints/last.ckpt "
             "(or last), or --allow_random_weights true to evaluate the untrained model"
         )
-    run = runs.run_folder(plain)
+    ckpt_path = _get(config, "ckpt_path")  # resolved
+    beside = Path(ckpt_path).parent if ckpt_path and "://" not in str(ckpt_path) else None
+    beside = beside if beside is not None and beside.name == "checkpoints" else None
+    # no logger: the run of the checkpoint evaluated (RUN/checkpoints/X.ckpt)
+    run = runs.log_root(plain) or (beside.parent if beside else None) or runs.run_folder(plain)
+    # the checkpoint's own folder, so that restoring its ModelCheckpoint state finds it unmoved
+    config.checkpoint.dirpath = str(beside or runs.checkpoint_dir(plain))
     folder = runs.evaluation_folder(run, subcommand)
     os.environ.setdefault(runs.EVAL_FOLDER_ENV, str(folder))
     folder.mkdir(parents=True, exist_ok=True)

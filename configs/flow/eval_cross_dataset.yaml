@@ -6,13 +6,14 @@
 #   geovit test --config configs/flow/things.yaml --config configs/flow/eval_cross_dataset.yaml
 #   geovit validate ...same...           # the same sets, logged as val/<set>/<metric>
 #
-# It evaluates outputs/flow/things/checkpoints/last.ckpt (weights only, init_from); for an
-# ablation add its file before this one and point init_from at that run, e.g.
+# It evaluates outputs/flow/things/checkpoints/last.ckpt (weights only, init_from) and writes
+# into that run folder, outputs/flow/things/eval/<command>_<stamp>/ (metrics.csv, config.yaml,
+# pictures). For an ablation add its file before this one, point init_from at that run and
+# name its run folder (the logger's save_dir), e.g.
 #   ... --config configs/ablations/iters_12.yaml --config configs/flow/eval_cross_dataset.yaml \
-#       --model.init_args.init_from outputs/ablations/iters_12/things/checkpoints/last.ckpt
-# Writes into the stage's run folder, outputs/flow/things/eval/<command>_<stamp>/ (metrics.csv,
-# config.yaml, pictures). Paper C+T numbers: Sintel clean 0.69, final 1.78, KITTI EPE 3.15,
-# F1-all 11.45.
+#       --model.init_args.init_from outputs/ablations/iters_12/things/checkpoints/last.ckpt \
+#       --trainer.logger.init_args.save_dir outputs/ablations/iters_12
+# Paper C+T numbers: Sintel clean 0.69, final 1.78, KITTI EPE 3.15, F1-all 11.45.
 model:
   init_args:
     pretrained: null
