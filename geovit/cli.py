@@ -3,9 +3,12 @@
 Each tool is a function ``f(argv: list[str] | None) -> int`` with its own
 argparse parser, imported only when it is called so that ``geovit --help``
 stays fast. ``fit``, ``validate``, ``test`` and ``predict`` go to GeoViT's
-LightningCLI (:mod:`geovit.lightning_cli`); a bad config value, a training crop
-that the data cannot give or an unusable ``--ckpt_path`` ends them with
-``geovit COMMAND: error: ...`` on stderr and exit code 2 (no traceback).
+LightningCLI (:mod:`geovit.lightning_cli`); an unknown, mistyped or abbreviated option
+(with the closest valid names), a missing ``--config`` file, config files in an order that
+cannot work, a bad config value, a training crop that the data cannot give, an unusable
+``--ckpt_path`` (also ``last`` with no ``last.ckpt``) and an evaluation without trained
+weights end them with one line ``geovit COMMAND: error: ...`` on stderr and exit code 2
+(no usage dump, no traceback).
 """
 
 from __future__ import annotations

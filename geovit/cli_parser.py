@@ -33,7 +33,7 @@ from lightning.pytorch.cli import LightningArgumentParser
 COMMAND: contextvars.ContextVar[str] = contextvars.ContextVar("geovit_command", default="")
 #: the arguments being parsed (nested parsers see only their part)
 ARGV: contextvars.ContextVar[tuple[str, ...]] = contextvars.ContextVar("geovit_argv", default=())
-_VARIABLE = re.compile(r"\$(\w+)|\$\{(\w+)\}")
+_VARIABLE = re.compile(r"\$([A-Za-z_]\w*)|\$\{([A-Za-z_]\w*)\}")
 _UNKNOWN_KEY = re.compile(r"(?:Option|option) '([^']+)'")
 
 
@@ -182,12 +182,12 @@ def check_config_order(argv: Sequence[str]) -> None:
     defined: dict[str, str] = {}
     for name in config_files(argv):
         path = Path(name)
-        if not path.is_file():
-            raise OptionError(f"--config {name}: no such file ({path.resolve()})")
         try:
-            content = yaml.safe_load(path.read_text()) or {}
+            content = yaml.safe_load(path.read_text() if path.is_file() else name) or {}
         except yaml.YAMLError as err:
             raise OptionError(f"--config {name} is not valid YAML: {_one_line(err)}") from err
+        if not path.is_file() and not isinstance(content, dict):  # not inline YAML either
+            raise OptionError(f"--config {name}: no such file ({path.resolve()})")
         if not isinstance(content, dict):
             raise OptionError(f"--config {name}: expected a mapping of options, got {content!r}")
         for section in ("model", "data"):
@@ -224,8 +224,10 @@ def annotate_variables(text: str, environ: Mapping[str, str] | None = None) -> s
             if missing:
                 line += f"  # ${missing[0]} is not set"
             else:
-                value = line.split(":", 1)[1].strip().strip("'\"") if ":" in line else line
-                line += f"  # = {os.path.expandvars(value)}"
+                value = line.split(":", 1)[1] if ":" in line else line.strip().removeprefix("-")
+                value = value.strip().strip(chr(39) + chr(34))  # the YAML quotes
+                expanded = _VARIABLE.sub(lambda m: environ[m.group(1) or m.group(2)], value)
+                line += f"  # = {expanded}"
         lines.append(line)
     return "\n".join(lines) + ("\n" if text.endswith("\n") else "")
 
