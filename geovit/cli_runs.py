@@ -109,7 +109,10 @@ def _plan_fit(config: Any, plain: dict[str, Any]) -> RunPlan:
     if ckpt_path == "last":
         config.ckpt_path = str(resolve_last(folder, "fit"))
     elif ckpt_path is None and not _get(config.trainer, "fast_dev_run"):
-        _refuse_taken(folder, explicit=explicit)
+        # a SLURM requeue resumes from Lightning's hpc_ckpt_N.ckpt in default_root_dir
+        root = Path(str(_get(config.trainer, "default_root_dir") or "."))
+        if not any(root.glob("hpc_ckpt_*.ckpt")):
+            _refuse_taken(folder, explicit=explicit)
     if folder.parent.resolve() != run.resolve():
         rank_zero_warn(
             f"checkpoint.dirpath {folder} is not in the run folder {run} (the logger's "
