@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_compare import lightning_csv, write
 from test_configs import cli_argv, compositions, parse
 
 from geovit import runs
@@ -264,3 +265,19 @@ def test_find_config_reads_older_layouts_and_names_what_it_looked_at(tmp_path: P
     assert find_config(ckpt) == tmp_path / "run" / "version_10" / "config.yaml"
     with pytest.raises(RunError, match=r"no config.yaml found for run folder .*--config"):
         find_config(tmp_path / "run" / "checkpoints")
+
+
+def test_compare_never_merges_an_evaluation_into_a_training_curve(tmp_path: Path, caplog) -> None:
+    """Older layouts put validate runs in a version_N beside the training versions (step 0,
+    the trained values); the new one in RUN/eval/. Neither joins the training curve."""
+    caplog.set_level(logging.INFO)
+    run = tmp_path / "things"
+    write(run / "version_0" / "metrics.csv", lightning_csv({1: (30.0, 3.0, 50.0)}, range(2)))
+    evaluation = "epoch,step,val/kitti/fl_all,val/sintel_final/epe\n0,0,12.0,0.5\n"
+    write(run / "version_1" / "metrics.csv", evaluation)  # an old `geovit validate`
+    write(run / "eval" / "validate_20250101-000000" / "metrics.csv", evaluation)
+    (training,) = load_runs([run])
+    assert training.curves["val/sintel_final/epe"] == [(1, 3.0)] and training.last_step == 1
+    assert "left out 2 evaluation log(s)" in caplog.text
+    rows = load_runs([run / "eval"])  # evaluations alone: rows of their own
+    assert [r.curves["val/sintel_final/epe"] for r in rows] == [[(0, 0.5)]]
