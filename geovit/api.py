@@ -71,15 +71,20 @@ def _precision(value: Any, option: str) -> Precision:
     return _PRECISIONS[str(value)]
 
 
-def run_precision(configs: Sequence[Path]) -> Precision:
+def run_precision(configs: Sequence[Path], device: str = "cpu") -> Precision:
     """``trainer.precision`` of ``configs`` composed left to right (default ``32-true``), as
-    ``geovit predict --config ...`` runs them."""
+    ``geovit predict --config ...`` runs them; ``auto`` (a stage config, not a run's resolved
+    ``config.yaml``) is what :func:`geovit.precision.choose_precision` picks for ``device``."""
     value: Any = "32-true"
     for path in configs:
         content = yaml.safe_load(Path(path).read_text()) or {}
         trainer = content.get("trainer") if isinstance(content, dict) else None
         if isinstance(trainer, dict) and trainer.get("precision") is not None:
             value = trainer["precision"]
+    if value == "auto":
+        from geovit.precision import choose_precision, detect_hardware
+
+        value = choose_precision(torch.device(device).type, detect_hardware()).precision
     return _precision(value, f"trainer.precision in {', '.join(map(str, configs))}")
 
 
@@ -157,7 +162,7 @@ def load(
     if not tiling:
         task.tiler = None
     if precision == "auto":
-        chosen = run_precision(configs)
+        chosen = run_precision(configs, device)
     else:
         chosen = _precision(precision, "precision")
     return Estimator(task, device=device, precision=chosen, output=output)

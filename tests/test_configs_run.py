@@ -24,6 +24,7 @@ from backbone_fakes import FAKES
 from test_configs import UNAVAILABLE, cli_argv, compositions, config_args, parse
 
 from geovit.cli import main
+from geovit.runs import checkpoint_dir
 
 pytestmark = pytest.mark.slow
 
@@ -133,7 +134,10 @@ def test_config_runs_fast_dev_run(
     monkeypatch.setenv("GEOVIT_WEIGHTS", str(tmp_path / "weights"))
     fake_weights(config, tmp_path / "weights")
     out = tmp_path / "run"
-    run(subcommand, files, [*tiny_overrides(config, out), "--trainer.fast_dev_run", "1"])
+    # init_from is off (the tiny model fits no stage's checkpoint): evaluate random weights
+    untrained = ["--allow_random_weights", "true"] if subcommand != "fit" else []
+    fast = ["--trainer.fast_dev_run", "1"]
+    run(subcommand, files, [*tiny_overrides(config, out), *untrained, *fast])
     stage = "test" if subcommand == "test" else "val"
     pictures = sorted(p.name for p in out.rglob(f"visualisations/{stage}_synthetic_*.png"))
     assert pictures, f"{name}: no {stage} step ran (no visualisation under {out})"
@@ -169,9 +173,11 @@ def test_stage_chain_runs_through_the_configured_checkpoints(
         config = parse(name)
         fake_weights(config, tmp_path / "weights")
         extra = tiny_overrides(config, tmp_path / name, keep_init_from=True)
+        # the logs go to tmp_path / name; the checkpoints stay where the next stage looks
+        extra += ["--checkpoint.dirpath", checkpoint_dir(config).as_posix()]
         run("fit", (name,), [*extra, *(one_step if writes else ["--trainer.fast_dev_run", "1"])])
         if writes:
-            assert (tmp_path / config["checkpoint"]["dirpath"] / "last.ckpt").is_file(), name
+            assert (tmp_path / checkpoint_dir(config) / "last.ckpt").is_file(), name
         start = config["model"]["init_args"]["init_from"]
         if start is not None:
             reports = [
