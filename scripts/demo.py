@@ -87,11 +87,10 @@ def best_checkpoint(run: Path) -> Path:
     return last
 
 
-def run_precision(run: Path) -> tuple[str, str | None]:
+def run_precision(config: Path, hparams: Path) -> tuple[str, str | None]:
     """The precision a run trained in (its saved, resolved ``config.yaml``) and, when the
-    config said ``auto``, why (``precision_auto`` in its ``hparams.yaml``)."""
-    precision = yaml.safe_load((run / "config.yaml").read_text())["trainer"]["precision"]
-    hparams = run / "hparams.yaml"
+    config said ``auto``, why (``precision_auto`` in its logger's ``hparams.yaml``)."""
+    precision = yaml.safe_load(config.read_text())["trainer"]["precision"]
     if not hparams.is_file():
         return str(precision), None
     return str(precision), yaml.safe_load(hparams.read_text()).get("precision_auto")
@@ -161,7 +160,7 @@ def main() -> int:
     run = new_version(log_root, before, "geovit fit")
     checkpoint = best_checkpoint(log_root)
     fit_epe = last_logged(run / "metrics.csv", EPE_KEY)
-    precision, precision_reason = run_precision(run)
+    precision, precision_reason = run_precision(log_root / "config.yaml", run / "hparams.yaml")
     fit_seconds = time.perf_counter() - start
 
     zero_epe, samples = zero_flow_epe(ROOT / config)

@@ -58,11 +58,13 @@ def test_last_logged_reads_the_final_value_and_names_a_missing_key(demo, tmp_pat
 
 
 def test_run_precision_reads_the_resolved_precision_and_why(demo, tmp_path) -> None:
-    (tmp_path / "config.yaml").write_text(yaml.safe_dump({"trainer": {"precision": "32-true"}}))
-    assert demo.run_precision(tmp_path) == ("32-true", None)
+    config, hparams = tmp_path / "config.yaml", tmp_path / "version_0" / "hparams.yaml"
+    config.write_text(yaml.safe_dump({"trainer": {"precision": "32-true"}}))
+    assert demo.run_precision(config, hparams) == ("32-true", None)
     why = "precision: auto -> 32-true (AMD EPYC has no native bf16 ...)"
-    (tmp_path / "hparams.yaml").write_text(yaml.safe_dump({"precision_auto": why}))
-    assert demo.run_precision(tmp_path) == ("32-true", why)
+    hparams.parent.mkdir()
+    hparams.write_text(yaml.safe_dump({"precision_auto": why}))
+    assert demo.run_precision(config, hparams) == ("32-true", why)
 
 
 def test_cpu_description_says_whether_bf16_is_native(demo) -> None:
