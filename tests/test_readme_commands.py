@@ -44,6 +44,9 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
+#: the run folder ``make demo`` trains, which the README's first inference lines use
+DEMO_RUN = "outputs/demo/flow_synthetic"
+REALDATA = Path(os.environ.get("GEOVIT_REALDATA", REPO.parent / "shared" / "realdata")).resolve()
 NET = "--model.init_args.model.init_args."
 #: README sections whose ``geovit`` lines must run
 SECTIONS = ("Quick tour", "Command line")
@@ -61,9 +64,15 @@ def readme_commands(text: str, sections: tuple[str, ...] = SECTIONS) -> list[str
         assert match, f"README.md has no section {section!r}"
         for block in re.findall(r"```bash\n(.*?)```", match.group(1), re.S):
             joined = re.sub(r"\\\n\s*", " ", block)
+            assigned: dict[str, str] = {}  # the block's own NAME=value lines, as a shell reads
             for line in joined.splitlines():
                 line = re.sub(r"\s+#.*$", "", line).strip()
-                if line.startswith("geovit "):
+                assignment = re.fullmatch(r"([A-Z_][A-Z0-9_]*)=(\S+)", line)
+                if assignment:
+                    assigned[assignment[1]] = assignment[2]
+                elif line.startswith("geovit "):
+                    for name, value in assigned.items():
+                        line = re.sub(rf"\${name}\b", value, line)
                     commands.append(line)
     return commands
 
@@ -84,8 +93,11 @@ class Workspace:
     data: Path  # $GEOVIT_DATA
 
     def argv(self, command: str) -> list[str]:
-        """The line as the shell would pass it: variables expanded, RUN and /data replaced."""
+        """The line as the shell would pass it: variables expanded, RUN (and the demo's run,
+        which the "use a trained model" lines name), ../shared/realdata and /data replaced."""
         line = command.replace("RUN/", f"{self.run}/").replace(" /data/", f" {self.data}/")
+        line = line.replace(f" {DEMO_RUN} ", f" {self.run} ")
+        line = line.replace("../shared/realdata/", f"{REALDATA}/")
         line = os.path.expandvars(line)
         args = shlex.split(line)
         assert args[0] == "geovit"
@@ -142,6 +154,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Workspace:
     write_sintel(data / "Sintel")
     write_sintel(data / "Sintel", split="test")
     _write_clip(folder / "clip.mp4")
+    _write_clip(folder / "alley_1.mp4")  # the README makes it from the Sintel frames
     rng = np.random.default_rng(0)
     geovit_io.write_flow(
         folder / "frame_0001.flo", rng.normal(0, 3, (24, 32, 2)).astype(np.float32)
@@ -219,6 +232,8 @@ def _new(folder: Path, pattern: str, before: set[Path]) -> list[Path]:
 def test_readme_command_runs_as_printed(
     command: str, workspace: Workspace, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    if "../shared/realdata/" in command and not REALDATA.is_dir():
+        pytest.skip(f"needs the real samples ({REALDATA} is absent)")
     argv = workspace.argv(command)
     with _inside(workspace.folder, workspace.data):
         if argv[0] in ("fit", "validate", "test") and any(PAPER_CONFIGS.search(a) for a in argv):
@@ -247,3 +262,7 @@ def test_readme_command_runs_as_printed(
         ).is_file()
     elif verb == "data":
         assert "UNUSABLE" not in out.out and "train/final" in out.out
+    elif verb == "infer":  # a .flo and a colour PNG per pair, and the side-by-side video
+        written = workspace.folder / argv[argv.index("--out") + 1]
+        assert sorted(written.rglob("*.flo")) and sorted(written.rglob("*.png")), out.err[-2000:]
+        assert (workspace.folder / argv[argv.index("--video") + 1]).stat().st_size > 0

@@ -62,10 +62,12 @@ def test_preset_logs_the_csv_scalars_and_the_pictures(
     argv = ["fit", "--config", str(DEMO), "--config", "tiny.yaml", "--config", str(PRESET)]
     with one_thread():
         assert main(argv) == 0
-    (run,) = (tmp_path / "outputs" / "logs" / "geovit").iterdir()  # one run folder for both
-    assert {"metrics.csv", "config.yaml", "checkpoints", "visualisations"} <= {
-        p.name for p in run.iterdir()
-    }
+    # one run folder (geovit.runs): RUN/config.yaml, RUN/checkpoints and one log folder that
+    # both loggers share, RUN/version_0 (metrics.csv, the pictures, the event file)
+    folder = tmp_path / "outputs" / "logs" / "geovit"
+    assert {p.name for p in folder.iterdir()} == {"config.yaml", "checkpoints", "version_0"}
+    run = folder / "version_0"
+    assert {"metrics.csv", "visualisations"} <= {p.name for p in run.iterdir()}
     (events,) = run.glob("events.out.tfevents.*")
     board = EventAccumulator(str(events), size_guidance={"scalars": 0, "images": 0})
     board.Reload()

@@ -3,10 +3,11 @@
 # visualisations/ holds). Give it LAST:
 #   geovit fit --config configs/flow/chairs.yaml --config configs/trainer/tensorboard.yaml
 #   tensorboard --logdir outputs/logs
-# Lists replace lists, so this preset replaces the stage's logger list: both loggers write into
-# one run folder, outputs/logs/geovit/version_N (metrics.csv, config.yaml, checkpoints/ and the
-# events.out.tfevents.* file side by side). geovit.loggers.TensorBoardLogger is Lightning's with
-# a log_image method, through which the pictures reach TensorBoard.
+# Lists replace lists, so this preset replaces the stage's logger list: the run folder is
+# outputs/logs/geovit (config.yaml, checkpoints/), and both loggers write into one log folder
+# in it, version_N (metrics.csv, the pictures and the events.out.tfevents.* file side by side).
+# geovit.loggers.TensorBoardLogger is Lightning's with a log_image method, through which the
+# pictures reach TensorBoard.
 trainer:
   logger:
     - class_path: lightning.pytorch.loggers.CSVLogger
