@@ -15,6 +15,12 @@ from datamodules.transforms import (
     flow_augmentor,
     resize_sparse,
 )
+from datamodules.transforms.spatial import (
+    resize_dense,
+    resize_linear,
+    resize_nearest,
+    scale_channels,
+)
 
 # geometry only: no colour, no eraser, no flips unless a test asks
 PLAIN = {"colour": None, "eraser": None, "do_flip": False}
@@ -59,6 +65,63 @@ def test_dense_flips_mirror_everything_and_negate_the_flow_component(
     for key in ("image1", "image2", "valid"):
         np.testing.assert_array_equal(out[key], expected[key])
     np.testing.assert_array_equal(out["flow"], expected["flow"] * sign)
+
+
+@pytest.mark.parametrize("cls", [DenseFlowAugmentor, SparseFlowAugmentor])
+def test_flip_never_writes_into_the_raw_sample(cls: type) -> None:
+    # one column: the flipped, uncropped view is still "contiguous", so the crop is the raw
+    # array itself; negating it in place would corrupt the dataset's sample
+    sample = ramp_sample(6, 1)
+    flow = sample["flow"].copy()
+    flips = {"h_flip_prob": 1.0}
+    if cls is DenseFlowAugmentor:
+        flips["v_flip_prob"] = 0.0
+    augmentor = cls(crop_size=(6, 1), spatial_prob=0.0, colour=None, eraser=None,
+                    do_flip=True, **flips)  # fmt: skip
+    out = augmentor(sample, np.random.default_rng(0))
+    np.testing.assert_array_equal(sample["flow"], flow)
+    np.testing.assert_array_equal(out["flow"], flow * np.array([-1, 1], np.float32))
+
+
+@pytest.mark.parametrize("shape", [(7, 9), (7, 9, 1), (7, 9, 2), (7, 9, 3), (7, 9, 6)])
+def test_scale_channels_equals_the_numpy_product(shape: tuple[int, ...]) -> None:
+    values = np.random.default_rng(0).normal(0, 50, shape).astype(np.float32)
+    values[0, 0] = np.nan
+    channels = 1 if len(shape) == 2 else shape[2]
+    gain = np.linspace(-1.7, 2.3, channels)  # float64, rounded to float32 as numpy does
+    expected = values * gain.astype(np.float32)
+    np.testing.assert_array_equal(scale_channels(values.copy(), gain), expected)
+    # a non-contiguous field (a flipped view) takes numpy's path, in place, same result
+    flipped = values.copy()[:, ::-1]
+    assert scale_channels(flipped, gain) is flipped
+    np.testing.assert_array_equal(flipped, expected[:, ::-1])
+
+
+def test_scale_channels_broadcasts_one_gain_and_refuses_a_wrong_count() -> None:
+    values = np.ones((3, 4, 2), np.float32)
+    np.testing.assert_array_equal(scale_channels(values.copy(), np.array([2.5])), 2.5 * values)
+    with pytest.raises(ValueError, match="3 values for a field of 2 channels"):
+        scale_channels(values, np.array([1.0, 2.0, 3.0]))
+
+
+@pytest.mark.parametrize("hole", [False, True])
+def test_resize_dense_equals_the_masked_bilinear_formula(hole: bool) -> None:
+    rng = np.random.default_rng(3)
+    flow = rng.normal(0, 10, (30, 40, 2)).astype(np.float32)
+    valid = np.ones((30, 40), bool)
+    if hole:
+        valid[5:9, 10:20] = False
+        flow[20, 30, 1] = np.inf  # non-finite but marked valid: treated as invalid
+    new, gain = (45, 52), np.array([52 / 40, 1.5])
+    usable = valid & np.isfinite(flow).all(axis=-1)
+    clean = np.where(usable[..., None], flow, 0.0).astype(np.float32)
+    expected = resize_linear(clean, new) * gain.astype(np.float32)
+    support = resize_linear(usable.astype(np.float32), new)
+    out, mask = resize_dense(flow, valid, new, gain)
+    assert out.dtype == np.float32 and mask.dtype == bool
+    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(mask, resize_nearest(usable, new) & (support > 1.0 - 1e-4))
+    assert mask.all() != hole
 
 
 def test_sparse_flip_is_horizontal_only_and_negates_u() -> None:

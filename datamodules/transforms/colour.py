@@ -2,8 +2,10 @@
 
 Every random number comes from the ``numpy.random.Generator`` handed in, never from torch's
 or numpy's global state, so a sample is reproducible from its seed alone (torchvision's
-``ColorJitter`` draws from torch's global RNG, which is why it is not used directly; the ops
-are torchvision's functional ones, with its parameter ranges and random op order).
+``ColorJitter`` draws from torch's global RNG, which is why it is not used directly). The
+parameter ranges and the random op order are torchvision's; the ops are those of
+:mod:`.colour_ops`, torchvision's functional formulas on channels-last float32 arrays (equal
+to them up to float rounding, and much faster on full frames).
 """
 
 from __future__ import annotations
@@ -12,10 +14,10 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import cv2
 import numpy as np
-import torch
-from torchvision.transforms.v2 import functional as TF
 
+from datamodules.transforms import colour_ops
 from datamodules.transforms.spatial import check_probability
 
 #: (y0, x0, y1, x1) of an erased box, clipped to the image, half-open
@@ -77,17 +79,21 @@ class ColourJitter:
     def apply(image: np.ndarray, draw: JitterDraw) -> np.ndarray:
         """Apply ``draw`` to a ``(H,W,3)`` uint8 RGB image; returns ``(H,W,3)`` uint8.
 
-        The ops run in float32 on [0, 1] and the result is rounded once at the end.
+        The ops run in float32 on [0, 1] and the result is rounded once at the end; the
+        contrast mean is over the whole ``image``.
         """
-        tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)  # [3, H, W]
-        tensor = tensor.float().div_(255.0)
-        ops = (TF.adjust_brightness, TF.adjust_contrast, TF.adjust_saturation, TF.adjust_hue)
+        work = colour_ops.to_float(image)  # [H, W, 3] in [0, 1]
+        ops = (
+            colour_ops.adjust_brightness,
+            colour_ops.adjust_contrast,
+            colour_ops.adjust_saturation,
+            colour_ops.adjust_hue,
+        )
         values = (draw.brightness, draw.contrast, draw.saturation, draw.hue)
         for index in draw.order:
             if values[index] is not None:
-                tensor = ops[index](tensor, values[index])
-        out = tensor.mul_(255.0).round_().clamp_(0, 255).to(torch.uint8)
-        return np.ascontiguousarray(out.permute(1, 2, 0).numpy())  # [H, W, 3]
+                work = ops[index](work, values[index])
+        return colour_ops.to_uint8(work)  # [H, W, 3]
 
     def __call__(
         self, image1: np.ndarray, image2: np.ndarray, rng: np.random.Generator
@@ -127,7 +133,8 @@ class Eraser:
         if rng.random() >= self.prob:
             return image, []
         height, width = image.shape[:2]
-        mean = np.round(image.reshape(-1, 3).mean(axis=0)).astype(np.uint8)  # (3,)
+        # exact (an integer sum over float64); numpy's mean over an (N, 3) axis is ~40x slower
+        mean = np.round(cv2.mean(np.ascontiguousarray(image))[:3]).astype(np.uint8)  # (3,)
         out = image.copy()
         boxes: list[Box] = []
         for _ in range(int(rng.integers(1, self.max_boxes + 1))):

@@ -28,6 +28,7 @@ from datamodules.transforms.spatial import (
     resize_linear,
     resize_sparse,
     resized_size,
+    scale_channels,
 )
 
 RawSample = dict[str, Any]
@@ -46,8 +47,15 @@ def _finish(
     arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     origin: tuple[int, int],
     crop_size: Size,
+    sign: tuple[float, float],
 ) -> RawSample:
+    """Crop everything; ``sign`` (-1 on an axis that was flipped) is applied to the cropped
+    flow, not to the whole resized field (a negation is exact either way)."""
     image1, image2, flow, valid = (crop(a, origin, crop_size) for a in arrays)
+    if sign != (1.0, 1.0):
+        if np.may_share_memory(flow, arrays[2]):  # a crop can be a view (full-width rows)
+            flow = flow.copy()
+        flow = scale_channels(flow, np.array(sign))
     return {**sample, "image1": image1, "image2": image2, "flow": flow, "valid": valid}
 
 
@@ -119,16 +127,17 @@ class DenseFlowAugmentor(PairAugmentor):
             new = resized_size(size, *scale)
             image1, image2 = resize_linear(image1, new), resize_linear(image2, new)
             flow, valid = resize_dense(flow, valid, new, np.array(factors(size, new)))
+        sign_x = sign_y = 1.0
         if self.do_flip:
             if rng.random() < self.h_flip_prob:
                 image1, image2, valid = image1[:, ::-1], image2[:, ::-1], valid[:, ::-1]
-                flow = flow[:, ::-1] * np.array([-1.0, 1.0], dtype=np.float32)
+                flow, sign_x = flow[:, ::-1], -1.0
             if rng.random() < self.v_flip_prob:
                 image1, image2, valid = image1[::-1], image2[::-1], valid[::-1]
-                flow = flow[::-1] * np.array([1.0, -1.0], dtype=np.float32)
+                flow, sign_y = flow[::-1], -1.0
         arrays = _pad_all((image1, image2, flow, valid), self.crop_size)
         origin = draw_crop(rng, arrays[0].shape[:2], self.crop_size)
-        return _finish(sample, arrays, origin, self.crop_size)
+        return _finish(sample, arrays, origin, self.crop_size, (sign_x, sign_y))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -187,9 +196,10 @@ class SparseFlowAugmentor(PairAugmentor):
             new = resized_size(size, *scale)
             image1, image2 = resize_linear(image1, new), resize_linear(image2, new)
             flow, valid = resize_sparse(flow, valid, new, np.array(factors(size, new)))
+        sign_x = 1.0
         if self.do_flip and rng.random() < self.h_flip_prob:
             image1, image2, valid = image1[:, ::-1], image2[:, ::-1], valid[:, ::-1]
-            flow = flow[:, ::-1] * np.array([-1.0, 1.0], dtype=np.float32)
+            flow, sign_x = flow[:, ::-1], -1.0
         arrays = _pad_all((image1, image2, flow, valid), self.crop_size)
         origin = draw_crop(rng, arrays[0].shape[:2], self.crop_size, self.crop_margin)
-        return _finish(sample, arrays, origin, self.crop_size)
+        return _finish(sample, arrays, origin, self.crop_size, (sign_x, 1.0))

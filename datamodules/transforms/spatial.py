@@ -164,6 +164,30 @@ def resize_nearest(array: np.ndarray, new: Size) -> np.ndarray:
     return out.astype(bool) if array.dtype == bool else out
 
 
+def channels(array: np.ndarray) -> list[np.ndarray]:
+    """The ``(H,W)`` planes of an ``(H,W,C)`` array (views), or ``[array]`` for ``(H,W)``."""
+    return [array] if array.ndim == 2 else [array[..., c] for c in range(array.shape[2])]
+
+
+def scale_channels(array: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    """``array * gain`` for an ``(H,W)`` (``gain`` of 1) or ``(H,W,C)`` float32 field, in place.
+
+    Equal to numpy's broadcast product (each gain is rounded to float32 first, and a float32
+    by float32 product is exact in OpenCV's double arithmetic before its rounding), but
+    without numpy's slow broadcast over a trailing axis of 2.
+    """
+    gains = [float(g) for g in np.asarray(gain, dtype=np.float32).reshape(-1)]
+    width = 1 if array.ndim == 2 else array.shape[2]
+    if len(gains) == 1:
+        gains *= width
+    if len(gains) != width:
+        raise ValueError(f"gain has {len(gains)} values for a field of {width} channels")
+    if array.dtype != np.float32 or width > 4 or not array.flags.c_contiguous:
+        array *= np.asarray(gains, dtype=np.float32)
+        return array
+    return cv2.multiply(array, tuple(gains + [0.0] * (4 - width)), dst=array)  # a cv2 Scalar
+
+
 def resize_dense(
     values: np.ndarray, valid: np.ndarray, new: Size, gain: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -175,14 +199,17 @@ def resize_dense(
     zeroed first so that NaN/inf cannot spread. With an all-valid field this is exactly
     nearest-neighbour ``valid`` and bilinear values. Returns ``(values float32, valid bool)``.
     """
-    usable = valid & (np.isfinite(values).all(axis=-1) if values.ndim == 3 else np.isfinite(values))
-    keep = usable[..., None] if values.ndim == 3 else usable
-    clean = np.where(keep, values, 0.0).astype(np.float32)
-    out = resize_linear(clean, new) * np.asarray(gain, dtype=np.float32)
+    usable = valid.copy()
+    for channel in channels(values):
+        usable &= np.isfinite(channel)
+    clean = values.astype(np.float32, copy=False)
+    if not usable.all():
+        clean = np.where(usable[..., None] if values.ndim == 3 else usable, clean, np.float32(0))
+    out = scale_channels(resize_linear(clean, new), gain)
     # share of each output's bilinear weight on usable sources: 1 iff all taps are usable
     support = resize_linear(usable.astype(np.float32), new)
     mask = resize_nearest(usable, new) & (support > 1.0 - 1e-4)
-    return out.astype(np.float32), mask
+    return out, mask
 
 
 def resize_sparse(
