@@ -16,6 +16,7 @@ from datamodules.transforms import (
     resize_sparse,
 )
 from datamodules.transforms.spatial import (
+    crop,
     resize_dense,
     resize_linear,
     resize_nearest,
@@ -102,6 +103,19 @@ def test_scale_channels_broadcasts_one_gain_and_refuses_a_wrong_count() -> None:
     np.testing.assert_array_equal(scale_channels(values.copy(), np.array([2.5])), 2.5 * values)
     with pytest.raises(ValueError, match="3 values for a field of 2 channels"):
         scale_channels(values, np.array([1.0, 2.0, 3.0]))
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32, bool, np.int16])
+@pytest.mark.parametrize("flip", [(), (0,), (1,), (0, 1)])
+@pytest.mark.parametrize("channels", [None, 1, 2, 3])
+def test_crop_of_a_flipped_view_equals_numpys_copy(dtype, flip, channels) -> None:
+    shape = (13, 17) if channels is None else (13, 17, channels)
+    array = (np.random.default_rng(1).normal(0, 60, shape)).astype(dtype)
+    view = np.flip(array, flip) if flip else array
+    out = crop(view, (2, 3), (8, 11))
+    assert out.flags.c_contiguous and out.dtype == array.dtype
+    np.testing.assert_array_equal(out, np.ascontiguousarray(view[2:10, 3:14]))
+    assert not np.shares_memory(out, array) or not flip
 
 
 @pytest.mark.parametrize("hole", [False, True])
