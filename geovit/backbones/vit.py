@@ -15,8 +15,8 @@ token (``cls_token``) attends with the patch tokens and is dropped from the outp
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from functools import partial
+from collections.abc import Callable, Sequence
+from functools import cache, partial
 from typing import Any, Literal
 
 import torch
@@ -66,6 +66,14 @@ class VideoViT(nn.Module):
             UMT, HF VideoMAE and most MVD files have no class token. True keeps MAE_st's (and
             image MAE's) pretraining context, where the token was present in every forward
             pass (ablation: ``configs/ablations/cls_token.yaml``).
+        compile: run every transformer block through ``torch.compile`` (inductor), by
+            regional compilation: one compiled function calls each block, and since the
+            blocks have one structure they share one graph, so compiling costs one block's
+            compile (not ``depth`` of them). It compiles at the first forward, and again at
+            a new input size (once: dynamo then marks the sizes dynamic), a new train/eval,
+            grad or autocast mode; repeated sizes reuse the graph. Weights, state_dict
+            keys, checkpoint loading and ``grad_checkpointing`` are unchanged; outputs equal
+            eager mode up to float rounding. Needs a C++ compiler on CPU (Triton on CUDA).
 
     Attributes:
         pos_embed_spatial: ``(1, h0*w0, C)`` parameter at ``pretrain_grid`` (separable).
@@ -74,6 +82,7 @@ class VideoViT(nn.Module):
         cls_token: ``(1, 1, C)`` parameter, or None.
         pos_embed_layout: the ``pos_embed`` argument.
         num_prefix_tokens: 1 with a class token, else 0.
+        compiled: the ``compile`` argument (``self.compile`` is ``nn.Module.compile``).
     """
 
     def __init__(
@@ -93,6 +102,7 @@ class VideoViT(nn.Module):
         pixel_std: tuple[float, float, float] = IMAGENET_STD,
         pos_embed: PosEmbedLayout = "separable",
         cls_token: bool = False,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         if embed_dim % num_heads:
@@ -109,6 +119,7 @@ class VideoViT(nn.Module):
         self.patch_size = patch_size
         self.pretrain_grid = (int(pretrain_grid[0]), int(pretrain_grid[1]))
         self.grad_checkpointing = grad_checkpointing
+        self.compiled = compile
 
         self.patch_embed = nn.Conv2d(3, embed_dim, kernel_size=patch_size, stride=patch_size)
         h0, w0 = self.pretrain_grid
@@ -154,6 +165,7 @@ class VideoViT(nn.Module):
         freeze: bool = False,
         pos_embed: PosEmbedLayout = "separable",
         cls_token: bool = False,
+        compile: bool = False,
     ) -> VideoViT:
         """A ViT-S/B/L/H at patch 16 (see :data:`PRESETS`)."""
         if name not in PRESETS:
@@ -170,6 +182,7 @@ class VideoViT(nn.Module):
             freeze=freeze,
             pos_embed=pos_embed,
             cls_token=cls_token,
+            compile=compile,
         )
 
     def _init_weights(self) -> None:
@@ -313,8 +326,9 @@ class VideoViT(nn.Module):
         source = slice(start, start + h * w)  # the source frame's tokens
         outputs = []
         use_ckpt = self.grad_checkpointing and torch.is_grad_enabled()
+        run = compiled_block_call() if self.compiled else _block_call
         for i, block in enumerate(self.blocks[: wanted[-1] + 1]):
-            x = checkpoint(block, x, use_reentrant=False) if use_ckpt else block(x)
+            x = checkpoint(run, block, x, use_reentrant=False) if use_ckpt else run(block, x)
             if i in wanted:
                 y = self.norm(x[:, source]) if i == self.depth - 1 else x[:, source]  # (B, hw, C)
                 outputs.append(y.transpose(1, 2).reshape(batch, self.embed_dim, h, w))
@@ -330,6 +344,20 @@ class VideoViT(nn.Module):
         return self.forward_intermediates(image1, image2, indices=[self.depth - 1])[0]
 
 
+def _block_call(block: nn.Module, x: Tensor) -> Tensor:
+    """``block(x)``: the unit that ``compile=True`` compiles (the block is an argument, so
+    every block of one structure reuses the same graph)."""
+    return block(x)
+
+
+@cache
+def compiled_block_call() -> Callable[[nn.Module, Tensor], Tensor]:
+    """:func:`_block_call` through ``torch.compile``, made on first use (importing dynamo
+    costs seconds) and shared by every encoder: dynamo's guards, not this cache, decide
+    when a graph is reused (block structure, input sizes, train/eval, grad, autocast)."""
+    return torch.compile(_block_call)
+
+
 def _factory(name: PresetName, doc: str):  # noqa: ANN202 - returns a typed factory
     def make(
         *,
@@ -339,6 +367,7 @@ def _factory(name: PresetName, doc: str):  # noqa: ANN202 - returns a typed fact
         freeze: bool = False,
         pos_embed: PosEmbedLayout = "separable",
         cls_token: bool = False,
+        compile: bool = False,
     ) -> VideoViT:
         return VideoViT.preset(
             name,
@@ -348,6 +377,7 @@ def _factory(name: PresetName, doc: str):  # noqa: ANN202 - returns a typed fact
             freeze=freeze,
             pos_embed=pos_embed,
             cls_token=cls_token,
+            compile=compile,
         )
 
     make.__name__ = make.__qualname__ = f"vit_{name}"
