@@ -69,16 +69,19 @@ class EncoderSize:
         return f"ViT(dim {self.embed_dim}, depth {self.depth})/{self.patch_size}"
 
 
-def build_encoder(size: EncoderSize, *, grad_checkpointing: bool = False) -> VideoViT:
-    """A randomly initialised encoder of ``size``."""
+def build_encoder(
+    size: EncoderSize, *, grad_checkpointing: bool = False, compile: bool = False
+) -> VideoViT:
+    """A randomly initialised encoder of ``size`` (``compile``: ``VideoViT(compile=True)``)."""
     if size.preset is not None:
-        return VideoViT.preset(size.preset, grad_checkpointing=grad_checkpointing)
+        return VideoViT.preset(size.preset, grad_checkpointing=grad_checkpointing, compile=compile)
     return VideoViT(
         embed_dim=size.embed_dim,
         depth=size.depth,
         num_heads=size.num_heads,
         patch_size=size.patch_size,
         grad_checkpointing=grad_checkpointing,
+        compile=compile,
     )
 
 

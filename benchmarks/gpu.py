@@ -1,7 +1,10 @@
-"""GeoViT on one CUDA GPU in bf16: matmul peak, encoder MFU, training step, memory (issue 8).
+"""GeoViT on one CUDA GPU in bf16: matmul peak, encoder MFU, compiled encoder, step, memory.
 
     .venv/bin/python benchmarks/gpu.py --json gpu_results.json    # CUDA, full sizes
     .venv/bin/python benchmarks/gpu.py --device cpu --quick         # smoke check, any machine
+
+The compiled encoder (``VideoViT(compile=True)``, issue 18) is timed at the first encoder batch
+size against the eager one; its first calls, which compile, are timed apart.
 
 Full sizes: ViT-L/16 (+ refinement head for the steps), a 368x496 pair, T=6, batch 1, and the
 checkpointing comparison at 384x768; sized to finish well under 5 minutes on an H100 (model
@@ -108,10 +111,12 @@ def matmul_peak(cfg: GpuConfig, device: torch.device, dtype: torch.dtype) -> dic
 
 
 def encoder_run(
-    cfg: GpuConfig, device: torch.device, batch_size: int, peak: float
+    cfg: GpuConfig, device: torch.device, batch_size: int, peak: float, *, compiled: bool = False
 ) -> dict[str, float]:
+    """Encoder forward and forward+backward in bf16; ``compiled``: ``VideoViT(compile=True)``,
+    whose first calls compile (timed apart as ``first_*_s``, before the warm-up)."""
     torch.manual_seed(0)
-    encoder = build_encoder(cfg.encoder).to(device)
+    encoder = build_encoder(cfg.encoder, compile=compiled).to(device)
     batch = synthetic_batch(*cfg.pair, batch=batch_size).to(device)
     flops = vit_encoder_flops(
         *cfg.pair,
@@ -131,12 +136,19 @@ def encoder_run(
         features.float().square().mean().backward()
         encoder.zero_grad(set_to_none=True)
 
+    first: dict[str, float] = {}
+    if compiled:
+        first["first_forward_s"] = time_calls(forward, repeats=1, warmup=0, device=device)[0]
+        first["first_forward_backward_s"] = time_calls(
+            forward_backward, repeats=1, warmup=0, device=device
+        )[0]
     with PeakMemory(device) as memory:
         fwd = median(time_calls(forward, repeats=cfg.repeats, warmup=cfg.warmup, device=device))
         both = median(
             time_calls(forward_backward, repeats=cfg.repeats, warmup=cfg.warmup, device=device)
         )
     return {
+        **first,
         "batch": batch_size,
         "forward_s": fwd,
         "forward_backward_s": both,
@@ -241,6 +253,20 @@ def main(argv: list[str] | None = None) -> int:
             f"(MFU {r['forward_backward_mfu']:.2f}), peak {r['peak_memory_gib']:.2f} GiB",
             flush=True,
         )
+
+    # torch.compile'd blocks (VideoViT(compile=True)) at the first batch size, vs eager
+    eager = results[f"encoder_b{cfg.encoder_batches[0]}"]
+    name = f"encoder_compiled_b{cfg.encoder_batches[0]}"
+    r = results[name] = encoder_run(cfg, device, cfg.encoder_batches[0], peak, compiled=True)
+    r["forward_speedup"] = eager["forward_s"] / r["forward_s"]
+    r["forward_backward_speedup"] = eager["forward_backward_s"] / r["forward_backward_s"]
+    print(
+        f"{name}: forward {1000 * r['forward_s']:.2f} ms ({r['forward_speedup']:.2f}x eager), "
+        f"forward+backward {1000 * r['forward_backward_s']:.2f} ms "
+        f"({r['forward_backward_speedup']:.2f}x eager); first calls (compiling) "
+        f"{r['first_forward_s']:.1f} s + {r['first_forward_backward_s']:.1f} s",
+        flush=True,
+    )
 
     runs = (
         ("train_step", cfg.pair, False),

@@ -264,9 +264,8 @@ def _encoder(m: Measurements, cfg: dict[str, Any]) -> list[str]:
             _gib(r),
         ]
 
-    rows = [
-        _row_or_reason(m, n, 8, lambda r, n=n: fill(r, n)) for n in ("encoder_fp32", "encoder_bf16")
-    ]
+    names = ("encoder_fp32", "encoder_bf16", "encoder_compiled_fp32")
+    rows = [_row_or_reason(m, n, 8, lambda r, n=n: fill(r, n)) for n in names]
     count = _cell(m, "encoder_bf16")
     lines = [f"### 2. Encoder: {cfg['encoder']} on one {_size(cfg['pair'])} pair", ""]
     if isinstance(count, dict):
@@ -279,6 +278,7 @@ def _encoder(m: Measurements, cfg: dict[str, Any]) -> list[str]:
         ["run", "forward", "FLOP/s", "/ bf16 peak", "fwd+bwd", "FLOP/s", "/ bf16 peak", "peak RSS"],
         rows,
     )
+    lines += _compiled(m)
     lines += ["FLOP count (`benchmarks/flop_count.py`):", "", "```"]
     lines += FLOP_DOC.strip().splitlines() + ["```", ""]
     lines += [
@@ -287,6 +287,23 @@ def _encoder(m: Measurements, cfg: dict[str, Any]) -> list[str]:
         "",
     ]
     return lines
+
+
+def _compiled(m: Measurements) -> list[str]:
+    """The speed-up of ``VideoViT(compile=True)`` over eager, both fp32, and its compile cost."""
+    eager, compiled = _cell(m, "encoder_fp32"), _cell(m, "encoder_compiled_fp32")
+    if not (isinstance(eager, dict) and isinstance(compiled, dict)):
+        return []
+    forward = eager["forward_s"] / compiled["forward_s"]
+    both = eager["forward_backward_s"] / compiled["forward_backward_s"]
+    return [
+        f"`encoder_compiled_fp32` is `VideoViT(compile=True)` (torch.compile of the blocks, "
+        f"inductor): {forward:.2f}x eager's speed forward, {both:.2f}x forward + backward "
+        f"(fp32). Its first calls compile: {compiled['first_forward_s']:.1f} s for the first "
+        f"forward, {compiled['first_forward_backward_s']:.1f} s for the first forward + "
+        "backward (one graph each, shared by all blocks).",
+        "",
+    ]
 
 
 def _fast(cfg: dict[str, Any]) -> str:

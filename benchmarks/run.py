@@ -202,11 +202,13 @@ def _peak(cfg: Config, dtype: torch.dtype) -> dict[str, Any]:
     return {"n": n, "times_s": times, "seconds": best, "flops_per_s": 2 * n**3 / best}
 
 
-def _encoder(cfg: Config, bf16: bool) -> dict[str, Any]:
+def _encoder(cfg: Config, bf16: bool, compiled: bool = False) -> dict[str, Any]:
+    """Encoder forward and forward+backward; ``compiled``: ``VideoViT(compile=True)``, whose
+    first calls (the warm-up) compile, timed apart as ``first_*_s``."""
     if bf16:
         bf16_only(cfg)
     torch.manual_seed(0)
-    encoder = build_encoder(cfg.encoder)
+    encoder = build_encoder(cfg.encoder, compile=compiled)
     batch = synthetic_batch(*cfg.pair)
     size = cfg.encoder
     flops = vit_encoder_flops(
@@ -224,13 +226,16 @@ def _encoder(cfg: Config, bf16: bool) -> dict[str, Any]:
         encoder.zero_grad(set_to_none=True)
 
     precision = "bf16" if bf16 else "fp32"
-    print(f"  {size.label} {precision} at {cfg.pair[0]}x{cfg.pair[1]}: warm-up", flush=True)
-    forward()
-    forward_backward()
+    what = "warm-up (compiles)" if compiled else "warm-up"
+    print(f"  {size.label} {precision} at {cfg.pair[0]}x{cfg.pair[1]}: {what}", flush=True)
+    warm_forward = time_calls(forward, repeats=1, warmup=0)[0]
+    warm_backward = time_calls(forward_backward, repeats=1, warmup=0)[0]
     forward_times = time_calls(forward, repeats=cfg.forward_repeats, warmup=0)
     backward_times = time_calls(forward_backward, repeats=cfg.backward_repeats[precision], warmup=0)
     forward_s, backward_s = median(forward_times), median(backward_times)
+    extra = {"first_forward_s": warm_forward, "first_forward_backward_s": warm_backward}
     return {
+        **(extra if compiled else {}),
         "forward_s": forward_s,
         "forward_backward_s": backward_s,
         "forward_times_s": forward_times,
@@ -495,6 +500,11 @@ MEASUREMENTS: dict[str, Measurement] = {
     ),
     "encoder_bf16": Measurement(
         "encoder forward, forward+backward, bf16", lambda c: _encoder(c, True), 30
+    ),
+    "encoder_compiled_fp32": Measurement(
+        "encoder forward, forward+backward, fp32, VideoViT(compile=True)",
+        lambda c: _encoder(c, False, compiled=True),
+        150,
     ),
     "refinement": Measurement(
         "one refinement iteration in parts, bf16 where native", _refinement, 20

@@ -31,6 +31,7 @@ RUN_MEASUREMENTS = {
     "peak_bf16",
     "encoder_fp32",
     "encoder_bf16",
+    "encoder_compiled_fp32",
     "refinement",
     "train_fp32",
     "train_bf16",
@@ -267,6 +268,7 @@ def test_gpu_script_smoke_on_cpu(tmp_path):
         "peak_fp32",
         "encoder_b1",
         "encoder_b2",
+        "encoder_compiled_b1",
         "train_step",
         "ckpt_off",
         "ckpt_on",
@@ -280,6 +282,10 @@ def test_gpu_script_smoke_on_cpu(tmp_path):
     encoder = results["measurements"]["encoder_b1"]
     peak = results["measurements"]["peak_bf16"]["flops_per_s"]
     assert mfu == pytest.approx(encoder["forward_backward_flops_per_s"] / peak)
+    compiled = results["measurements"]["encoder_compiled_b1"]
+    speedup = encoder["forward_s"] / compiled["forward_s"]
+    assert compiled["forward_speedup"] == pytest.approx(speedup)
+    assert "encoder_compiled_b1: forward" in done.stdout
 
 
 def test_gpu_script_refuses_cuda_without_a_gpu():
