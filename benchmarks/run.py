@@ -504,7 +504,7 @@ MEASUREMENTS: dict[str, Measurement] = {
     "encoder_compiled_fp32": Measurement(
         "encoder forward, forward+backward, fp32, VideoViT(compile=True)",
         lambda c: _encoder(c, False, compiled=True),
-        150,
+        180,
     ),
     "refinement": Measurement(
         "one refinement iteration in parts, bf16 where native", _refinement, 20

@@ -4,7 +4,7 @@ Each op computes the formula of ``torchvision.transforms.v2.functional.adjust_*`
 input) on a channels-last numpy array, so the uint8 ``(H,W,3)`` images the datasets read
 need no layout copy: the two blends as one per-pixel affine map (``cv2.transform``), the hue
 shift through OpenCV's float32 HSV conversion. Each op returns its result (in place where
-the docstring says so: pass a working copy). On a Sintel frame pair this is ~10x faster than
+the docstring says so: pass a working copy). On a Sintel frame pair this is ~8x faster than
 torchvision's tensor kernels, whose hue op alone (``_rgb_to_hsv``/``_hsv_to_rgb`` with an
 indexed gather) was ~85% of a training sample's augmentation time. The results equal
 torchvision's up to float32 rounding (~1e-6;
