@@ -26,7 +26,10 @@ trainer:
     - class_path: lightning.pytorch.loggers.CSVLogger
       init_args: {save_dir: outputs/demo, name: flow_synthetic}
 checkpoint:
-  every_n_train_steps: 150
+  # null: save after each validation (steps 150, 300), so the best checkpoint is ranked by the
+  # validation of its own weights; a step-based save runs before that step's validation and
+  # would be ranked by the previous one
+  every_n_train_steps: null
   monitor: val/synthetic/epe
   mode: min
 model:
