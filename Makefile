@@ -15,9 +15,10 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
-# The demo: fine-tune the paper's warping GeoViT from the shipped tiny MAE_st encoder on
-# SyntheticFlow, against the same model from random init; validate (tiled), predict, summarise
-# (outputs/demo/summary.json). Under 10 minutes on 2 CPU cores, install included.
+# The demo: train a tiny GeoViT (random-init ViT, cost-volume refinement head) on SyntheticFlow;
+# validate (tiled), predict, summarise (outputs/demo/summary.json). Under 10 minutes on 2 CPU
+# cores, install included. The paper's warping GeoViT from the shipped MAE_st encoder:
+# `python scripts/demo.py --config configs/demo/flow_synthetic_pretrained.yaml` (README, "Demo").
 demo: $(STAMP)
 	$(BIN)/python scripts/demo.py --out outputs/demo
 

@@ -56,7 +56,7 @@ from geovit.precision import NATIVE_BF16_CPU_FLAGS, detect_hardware
 ROOT = Path(__file__).resolve().parents[1]
 #: the logged validation EPE of the demo's single validation set
 EPE_KEY = "val/synthetic/epe"
-#: the demo's config: the paper's warping GeoViT on the shipped MAE_st encoder
+#: the demo's default config: a random-init ViT with the cost-volume head (module docstring)
 DEMO_CONFIG = Path("configs/demo/flow_synthetic.yaml")
 
 
