@@ -191,6 +191,31 @@ def config_files(argv: Sequence[str]) -> list[str]:
     return files
 
 
+def model_class_path(argv: Sequence[str]) -> str | None:
+    """The model class a subcommand's arguments name last: a ``--model`` /
+    ``--model.class_path`` option, else the last ``--config`` whose ``model:`` has a
+    ``class_path`` (None when none does, or a file is not readable YAML: the parser reports
+    that)."""
+    named = None
+    for name in config_files(argv):
+        path = Path(name)
+        try:
+            content = yaml.safe_load(path.read_text() if path.is_file() else name)
+        except (OSError, yaml.YAMLError):
+            return None
+        block = content.get("model") if isinstance(content, dict) else None
+        if isinstance(block, dict) and isinstance(block.get("class_path"), str):
+            named = block["class_path"]
+    args = list(argv)
+    for index, arg in enumerate(args):
+        option, _, value = arg.partition("=")
+        if option in ("--model", "--model.class_path"):
+            value = value or (args[index + 1] if index + 1 < len(args) else "")
+            if value and not value.lstrip().startswith(("{", "/", ".")) and "." in value:
+                named = value
+    return named
+
+
 def check_config_order(argv: Sequence[str]) -> None:
     """Refuse a ``--config`` that changes ``model``/``data`` before any file names its class.
 

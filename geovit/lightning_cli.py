@@ -71,6 +71,7 @@ from geovit.cli_parser import (
     OptionError,
     annotate_variables,
     check_config_order,
+    model_class_path,
 )
 from geovit.cli_runs import (
     LogConfigCallback,
@@ -452,6 +453,12 @@ def run(argv: list[str]) -> int:
             check_config_order(rest)
         except OptionError as err:
             raise ConfigError(str(err)) from err
+        named = None if pretrain else model_class_path(rest)
+        if named is not None and _is_pretrain_task(named):
+            raise ConfigError(
+                f"the config's model is {named}, a pretraining task: run it with geovit "
+                f"pretrain (same options); geovit {command} takes flow/stereo/depth tasks"
+            )
         print_config = any(arg.startswith("--print_config") for arg in rest)
         with (
             evaluation_folder_scope(),

@@ -14,6 +14,7 @@ from tiny_run import REPO, one_thread
 from geovit.backbones import VideoViT, load_pretrained
 from geovit.backbones.formats.common import MAE_ST_MEAN, MAE_ST_STD
 from geovit.cli import main
+from geovit.cli_parser import model_class_path
 from geovit.tasks import PretrainTask
 from geovit.tasks.pretrain import warmup_cosine
 
@@ -144,6 +145,39 @@ def test_pretrain_refuses_another_task(capsys: pytest.CaptureFixture) -> None:
         "trains a geovit.tasks.PretrainTask: set model.class_path: geovit.tasks.PretrainTask, "
         "or train flow/stereo/depth models with geovit fit"
     )
+
+
+@pytest.mark.parametrize("command", ["fit", "validate"])
+def test_geometry_commands_point_a_pretraining_config_to_pretrain(
+    command: str, capsys: pytest.CaptureFixture
+) -> None:
+    config = REPO / "configs" / "pretrain" / "tiny_mae_st.yaml"
+    assert main([command, "--config", str(config)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"geovit {command}: error: the config's model is geovit.tasks.PretrainTask, a "
+        f"pretraining task: run it with geovit pretrain (same options); geovit {command} takes "
+        "flow/stereo/depth tasks"
+    )
+
+
+def test_model_class_path_is_the_last_one_named(tmp_path: Path) -> None:
+    pretrain = str(REPO / "configs" / "pretrain" / "tiny_mae_st.yaml")
+    demo = str(REPO / "configs" / "demo" / "flow_synthetic.yaml")
+    partial = tmp_path / "partial.yaml"
+    partial.write_text("model:\n  init_args: {lr: 1.0e-3}\n")
+    assert model_class_path(["--config", pretrain]) == "geovit.tasks.PretrainTask"
+    assert model_class_path(["-c", pretrain, f"--config={demo}"]) == "geovit.tasks.FlowTask"
+    assert model_class_path(["--config", pretrain, "--config", str(partial)]) == (
+        "geovit.tasks.PretrainTask"
+    )
+    assert model_class_path(["--config", demo, "--model", "geovit.tasks.PretrainTask"]) == (
+        "geovit.tasks.PretrainTask"
+    )
+    assert model_class_path(["--config", pretrain, "--model.class_path=geovit.tasks.DepthTask"]) \
+        == "geovit.tasks.DepthTask"  # fmt: skip
+    assert model_class_path(["--config", str(tmp_path / "missing.yaml")]) is None
+    assert model_class_path(["--trainer.max_steps", "3"]) is None
 
 
 def _encoder(**kwargs) -> VideoViT:
