@@ -41,6 +41,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -124,6 +125,49 @@ def cpu_description() -> str:
     name = hardware.cpu_capabilities.get("cpu_name") or "unknown CPU"
     native = [flag for flag in NATIVE_BF16_CPU_FLAGS if hardware.cpu_capabilities.get(flag)]
     return f"{name}, " + (f"native bf16 ({', '.join(native)})" if native else "no native bf16")
+
+
+def budget_override(name: str, steps: int, out: Path) -> dict:
+    """The trainer block one run of a demo table composes last: ``steps`` steps, validation
+    at the half and the end, no progress bar, and a CSVLogger folder ``out/runs/name`` (what
+    ``geovit compare out/runs`` reads)."""
+    return {
+        "trainer": {
+            "max_steps": steps,
+            "val_check_interval": max(steps // 2, 1),
+            "default_root_dir": str(out),
+            "enable_progress_bar": False,
+            "logger": [
+                {
+                    "class_path": "lightning.pytorch.loggers.CSVLogger",
+                    "init_args": {"save_dir": str(out / "runs"), "name": name},
+                }
+            ],
+        },
+    }
+
+
+def chosen_runs(
+    parser: argparse.ArgumentParser, only: str | None, runs: Sequence[str]
+) -> list[str]:
+    """The runs ``--only NAME[,NAME]`` picks from ``runs`` (all of them without it); an unknown
+    name is a parser error that lists the choices."""
+    names = list(runs) if only is None else [name.strip() for name in only.split(",")]
+    unknown = [name for name in names if name not in runs]
+    if unknown or not names:
+        parser.error(f"--only: unknown run(s) {unknown}; choose from {', '.join(runs)}")
+    return names
+
+
+def compare_runs(out: Path, config: Path, metrics: Sequence[str]) -> tuple[Path, float, int]:
+    """``geovit compare out/runs`` into ``out/table.md`` (and ``out/curves.png``), then the
+    zero-flow EPE of ``config``'s validation set. Returns (table, zero EPE, samples)."""
+    table = out / "table.md"
+    geovit("compare", shown(ROOT / out / "runs"), "--metrics", *metrics, "--out", str(table),
+           "--plot", str(out / "curves.png"))  # fmt: skip
+    zero_epe, samples = zero_flow_epe(ROOT / config)
+    print(f"\nzero-flow baseline on the same {samples} held-out pairs: EPE {zero_epe:.3f} px")
+    return table, zero_epe, samples
 
 
 def zero_flow_epe(config: Path) -> tuple[float, int]:

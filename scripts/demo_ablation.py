@@ -19,7 +19,7 @@ import shutil
 from pathlib import Path
 
 import yaml
-from demo import ROOT, geovit, zero_flow_epe
+from demo import ROOT, budget_override, chosen_runs, compare_runs, geovit, shown
 
 DEMO = Path("configs/demo/flow_synthetic.yaml")
 #: run name -> head config composed on the demo config (None: the demo's own head)
@@ -29,6 +29,7 @@ HEADS: dict[str, Path | None] = {
     "warping_context_corr": Path("configs/demo/heads/warping_context_corr.yaml"),
     "cost_volume": None,
 }
+METRICS = ("val/synthetic/epe", "val/synthetic/px1", "val/synthetic/px3")
 
 
 def main() -> int:
@@ -39,41 +40,18 @@ def main() -> int:
     args = parser.parse_args()
     if args.steps < 2:
         parser.error(f"--steps must be >= 2, got {args.steps}")
-    names = list(HEADS) if args.only is None else [n.strip() for n in args.only.split(",")]
-    unknown = [name for name in names if name not in HEADS]
-    if unknown or not names:
-        parser.error(f"--only: unknown run(s) {unknown}; choose from {', '.join(HEADS)}")
-    runs = ROOT / args.out / "runs"
-    shutil.rmtree(runs, ignore_errors=True)  # compare reads every run under it
-    half = max(args.steps // 2, 1)
+    names = chosen_runs(parser, args.only, list(HEADS))
+    shutil.rmtree(ROOT / args.out / "runs", ignore_errors=True)  # compare reads every run
     for name in names:
         head = HEADS[name]
-        budget = {
-            "trainer": {
-                "max_steps": args.steps,
-                "val_check_interval": half,
-                "default_root_dir": str(args.out),
-                "enable_progress_bar": False,
-                "logger": [
-                    {
-                        "class_path": "lightning.pytorch.loggers.CSVLogger",
-                        "init_args": {"save_dir": str(args.out / "runs"), "name": name},
-                    }
-                ],
-            },  # fmt: skip
-            "checkpoint": {"every_n_train_steps": half},
-        }
+        budget = budget_override(name, args.steps, args.out)
+        budget["checkpoint"] = {"every_n_train_steps": max(args.steps // 2, 1)}
         override = ROOT / args.out / f"{name}.yaml"
         override.parent.mkdir(parents=True, exist_ok=True)
         override.write_text(yaml.safe_dump(budget, sort_keys=False))
         configs = ["--config", str(DEMO)] + (["--config", str(head)] if head else [])
-        geovit("fit", *configs, "--config", str(override.relative_to(ROOT)))
-    zero_epe, samples = zero_flow_epe(ROOT / DEMO)
-    table = args.out / "table.md"
-    geovit("compare", str(runs.relative_to(ROOT)), "--metrics", "val/synthetic/epe",
-           "val/synthetic/px1", "val/synthetic/px3", "--out", str(table),
-           "--plot", str(args.out / "curves.png"))  # fmt: skip
-    print(f"\nzero-flow baseline on the same {samples} held-out pairs: EPE {zero_epe:.3f} px")
+        geovit("fit", *configs, "--config", shown(override))
+    table, _, _ = compare_runs(args.out, DEMO, METRICS)
     print(f"table: {table}, curves: {args.out / 'curves.png'}")
     return 0
 

@@ -29,7 +29,7 @@ import shutil
 from pathlib import Path
 
 import yaml
-from demo import ROOT, check_passed_on, geovit, shown, zero_flow_epe
+from demo import ROOT, budget_override, check_passed_on, chosen_runs, compare_runs, geovit
 
 #: run name -> encoder config composed on the demo config (None: the demo's own, MAE_st)
 #: the paper's warping GeoViT on the shipped MAE_st encoder (not make demo's default config)
@@ -56,27 +56,13 @@ def run_override(
     """The override composed last for run ``name``: the budget (``steps``, validation at the
     half and the end), its own CSVLogger folder and, with ``weights_dir``, the same file name
     read from there (``check_hash`` False: its sha256 not checked)."""
-    half = max(steps // 2, 1)
     task: dict = {}
     file = configured_file(name)
     if file is not None and weights_dir is not None:
         task["pretrained"] = str(weights_dir / Path(file).name)
     if file is not None and not check_hash:
         task["pretrained_sha256"] = None
-    override: dict = {
-        "trainer": {
-            "max_steps": steps,
-            "val_check_interval": half,
-            "default_root_dir": str(out),
-            "enable_progress_bar": False,
-            "logger": [
-                {
-                    "class_path": "lightning.pytorch.loggers.CSVLogger",
-                    "init_args": {"save_dir": str(out / "runs"), "name": name},
-                }
-            ],
-        },
-    }
+    override = budget_override(name, steps, out)
     if task:
         override["model"] = {"init_args": task}
     return override
@@ -98,12 +84,8 @@ def main() -> int:
     steps = settings["trainer"]["max_steps"] if args.steps is None else args.steps
     if steps < 2:
         parser.error(f"--steps must be >= 2, got {steps}")
-    names = list(ENCODERS) if args.only is None else [n.strip() for n in args.only.split(",")]
-    unknown = [name for name in names if name not in ENCODERS]
-    if unknown or not names:
-        parser.error(f"--only: unknown run(s) {unknown}; choose from {', '.join(ENCODERS)}")
-    runs = ROOT / args.out / "runs"
-    shutil.rmtree(runs, ignore_errors=True)  # compare reads every run under it
+    names = chosen_runs(parser, args.only, list(ENCODERS))
+    shutil.rmtree(ROOT / args.out / "runs", ignore_errors=True)  # compare reads every run
     for name in names:
         override = ROOT / args.out / f"{name}.yaml"
         override.parent.mkdir(parents=True, exist_ok=True)
@@ -113,12 +95,7 @@ def main() -> int:
         encoder = ENCODERS[name]
         configs = ["--config", str(DEMO_CONFIG)] + (["--config", str(encoder)] if encoder else [])
         geovit("fit", *configs, "--config", str(override), *extra)
-    zero_epe, samples = zero_flow_epe(ROOT / DEMO_CONFIG)
-    table = args.out / "table.md"
-    geovit("compare", shown(runs),
-           "--metrics", *METRICS, "--out", str(table),
-           "--plot", str(args.out / "curves.png"))  # fmt: skip
-    print(f"\nzero-flow baseline on the same {samples} held-out pairs: EPE {zero_epe:.3f} px")
+    table, _, _ = compare_runs(args.out, DEMO_CONFIG, METRICS)
     print(f"{steps} fine-tuning steps per run; table: {table}, curves: {args.out / 'curves.png'}")
     return 0
 
