@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = QUICK if args.quick else FULL
     if device.type == "cpu" and args.quick:
-        torch.set_num_threads(1)  # tiny ops: see run.py's QUICK
+        torch.set_num_threads(1)  # tiny ops: see bench_config.py's QUICK
     started = time.perf_counter()
     machine = describe_machine(device)
     print(
