@@ -45,7 +45,8 @@ from data_pipeline import (
     write_sintel_tree,
 )
 from measurements import MEASUREMENTS
-from report import evaluate_targets, write_markdown
+from report import write_markdown
+from targets import evaluate_targets
 
 PRELOAD = [
     "torch",
@@ -62,6 +63,7 @@ PRELOAD = [
     "flop_count",
     "profiling",
     "report",
+    "targets",
     "bench_config",
     "measure_training",
     "measure_inference",
