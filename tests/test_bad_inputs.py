@@ -43,9 +43,9 @@ from datamodules.datasets.kitti import KITTIFlow
 from datamodules.registry import DATASETS, dataset_class
 from datamodules.transforms import SparseFlowAugmentor
 from geovit.cli import main
+from geovit.cli_checkpoints import check_checkpoint_fits
 from geovit.factory import build_geovit
 from geovit.io import FormatError, read_flow, read_kitti_flow, read_pfm, write_image
-from geovit.lightning_cli import check_checkpoint_fits
 from geovit.losses import sequence_loss
 from geovit.metrics import FlowMetrics
 from geovit.tasks import FlowTask, StereoTask
