@@ -10,8 +10,9 @@ config (a jsonargparse ``Namespace``, changed in place before anything is built)
 * ``validate | test | predict``: the loggers, ``default_root_dir`` (pictures, the config) and
   the default prediction writer go to a new ``RUN/eval/<command>_<stamp>`` folder, never to
   the run's own files (without a logger, ``RUN`` is the run of a ``RUN/checkpoints/X.ckpt``
-  given as ``--ckpt_path``); ``--ckpt_path last`` resolves as for ``fit``; a model with no trained
-  weights (no ``--ckpt_path``, ``init_from`` or ``pretrained``) is refused unless
+  given as ``--ckpt_path``); ``--ckpt_path last`` resolves as for ``fit``, ``--ckpt_path best``
+  to the monitored best checkpoint that ``last.ckpt`` records (:func:`resolve_best`); a model
+  with no trained weights (no ``--ckpt_path``, ``init_from`` or ``pretrained``) is refused unless
   ``--allow_random_weights true``; ``predict`` keeps no predictions in memory unless
   ``--return_predictions true``.
 * any command: an option naming an unset ``$VARIABLE`` is refused, naming both.
@@ -32,7 +33,7 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 
 from geovit import runs
 from geovit.cli_parser import unset_variables
-from geovit.tasks.init_from import CheckpointError
+from geovit.tasks.init_from import CheckpointError, load_checkpoint
 
 
 class RunFolderError(ValueError):
@@ -80,6 +81,42 @@ def resolve_last(folder: Path, subcommand: str) -> Path:
         raise CheckpointError(f"--ckpt_path last: no last.ckpt in {folder}; {hint}")
     rank_zero_info(f"--ckpt_path last: {found}")
     return found
+
+
+def resolve_best(folder: Path, subcommand: str) -> Path:
+    """The monitored best checkpoint of the run whose checkpoints are in ``folder``, for
+    ``--ckpt_path best``: the ``best_model_path`` that the ModelCheckpoint state in the newest
+    ``last.ckpt`` records, looked up in ``folder`` by its file name (so a moved or copied run
+    still resolves). Lightning knows "best" only inside the fit that saved it.
+
+    Raises:
+        CheckpointError: no ``last.ckpt``; a run that monitored nothing (``checkpoint.monitor``
+            null); or a recorded best file that is no longer in ``folder``.
+    """
+    last = resolve_last(folder, subcommand)
+    checkpoint = load_checkpoint(last, option="--ckpt_path best:", mmap=True)
+    states = checkpoint.get("callbacks", {}) if isinstance(checkpoint, dict) else {}
+    monitored = [
+        state for key, state in states.items()
+        if str(key).startswith("ModelCheckpoint") and isinstance(state, dict)
+        and state.get("monitor") and state.get("best_model_path")
+    ]  # fmt: skip
+    if not monitored:
+        raise CheckpointError(
+            f"--ckpt_path best: {last} records no monitored best (the run's checkpoint.monitor "
+            "was null, or no validation ran before it was saved); give --ckpt_path last or a file"
+        )
+    state = monitored[0]
+    best = folder / Path(str(state["best_model_path"])).name
+    if not best.is_file():
+        raise CheckpointError(
+            f"--ckpt_path best: {last} records {state['best_model_path']} as the best by "
+            f"{state['monitor']}, but {best} does not exist; give --ckpt_path last or a file"
+        )
+    score = state.get("best_model_score")
+    score = "" if score is None else f" = {float(score):.6g}"
+    rank_zero_info(f"--ckpt_path best: {best} ({state['monitor']}{score})")
+    return best
 
 
 def _refuse_taken(folder: Path, *, explicit: bool) -> None:
@@ -139,10 +176,7 @@ def _plan_evaluation(config: Any, plain: dict[str, Any], subcommand: str) -> Run
     if ckpt_path == "last":
         config.ckpt_path = str(resolve_last(runs.checkpoint_dir(plain), subcommand))
     elif ckpt_path == "best":
-        raise CheckpointError(
-            "--ckpt_path best is known only inside the fit that saved it; give the file "
-            "(RUN/checkpoints/step*.ckpt is the monitored best, last.ckpt the newest) or last"
-        )
+        config.ckpt_path = str(resolve_best(runs.checkpoint_dir(plain), subcommand))
     model = _get(_get(config, "model"), "init_args")
     weights = [_get(model, "init_from"), _get(model, "pretrained")]
     if not ckpt_path and not any(weights) and not _get(config, "allow_random_weights"):

@@ -14,7 +14,7 @@ the stock CLI:
   logger under ``outputs/``, a learning-rate monitor, and a rich progress bar
   unless ``enable_progress_bar: false`` or another bar is configured;
 * a ``checkpoint`` group (:class:`ModelCheckpoint`): ``last.ckpt`` every
-  ``checkpoint.every_n_train_steps`` steps plus the best ``checkpoint.top_k``
+  ``checkpoint.every_n_train_steps`` steps plus the best ``checkpoint.save_top_k``
   by ``checkpoint.monitor``;
 * run folders (:mod:`geovit.runs`, :mod:`geovit.cli_runs`): one run = one folder ``RUN``
   holding ``config.yaml``, ``checkpoints/`` (``last`` finds the newest ``last.ckpt`` there),
