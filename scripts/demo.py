@@ -50,9 +50,11 @@ import yaml
 from datamodules import SyntheticFlowDataModule
 from geovit.backbones import detect_format, read_checkpoint
 from geovit.backbones.files import resolve_weights_path, sha256_of
+from geovit.cli_runs import resolve_best
 from geovit.io import read_flow
 from geovit.metrics import FlowMetrics
 from geovit.precision import NATIVE_BF16_CPU_FLAGS, detect_hardware
+from geovit.tasks.init_from import CheckpointError
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the logged validation EPE of the demo's single validation set
@@ -100,14 +102,15 @@ def last_logged(metrics_csv: Path, key: str) -> float:
 
 
 def best_checkpoint(run: Path) -> Path:
-    """The monitored best checkpoint of a run (``save_top_k: 1``), else ``last.ckpt``."""
-    ranked = sorted(p for p in (run / "checkpoints").glob("*.ckpt") if p.name != "last.ckpt")
-    if len(ranked) == 1:
-        return ranked[0]
-    last = run / "checkpoints" / "last.ckpt"
-    if not last.is_file():
-        raise SystemExit(f"demo: no checkpoint in {run / 'checkpoints'}")
-    return last
+    """The monitored best checkpoint of a run (what ``--ckpt_path best`` resolves to), else
+    its ``last.ckpt`` (a run that monitored nothing)."""
+    folder = run / "checkpoints"
+    if not (folder / "last.ckpt").is_file():
+        raise SystemExit(f"demo: no checkpoint in {folder}")
+    try:
+        return resolve_best(folder, "validate")
+    except CheckpointError:
+        return folder / "last.ckpt"
 
 
 def run_precision(config: Path, hparams: Path) -> tuple[str, str | None]:

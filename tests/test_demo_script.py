@@ -44,12 +44,22 @@ def test_zero_flow_baseline_is_the_mean_flow_norm_of_the_held_out_set(demo, tmp_
     assert epe > 0.5  # the scenes move: a baseline of ~0 would make the demo's ratio meaningless
 
 
+def _last_ckpt(folder: Path, best: Path | None) -> None:
+    """A ``last.ckpt`` whose ModelCheckpoint state records ``best`` (None: nothing monitored)."""
+    state = {"monitor": None if best is None else "val/synthetic/epe",
+             "best_model_path": "" if best is None else str(best)}  # fmt: skip
+    torch.save({"callbacks": {"ModelCheckpoint{'monitor': 'x'}": state}}, folder / "last.ckpt")
+
+
 def test_best_checkpoint_prefers_the_monitored_one_over_last(demo, tmp_path) -> None:
-    (tmp_path / "checkpoints").mkdir()
-    (tmp_path / "checkpoints" / "last.ckpt").write_bytes(b"")
-    assert demo.best_checkpoint(tmp_path) == tmp_path / "checkpoints" / "last.ckpt"
-    (tmp_path / "checkpoints" / "step0000250.ckpt").write_bytes(b"")
-    assert demo.best_checkpoint(tmp_path) == tmp_path / "checkpoints" / "step0000250.ckpt"
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    _last_ckpt(folder, None)
+    assert demo.best_checkpoint(tmp_path) == folder / "last.ckpt"
+    (folder / "step0000250.ckpt").write_bytes(b"")
+    (folder / "step0000400.ckpt").write_bytes(b"")
+    _last_ckpt(folder, Path("/elsewhere/checkpoints/step0000250.ckpt"))  # a run since moved
+    assert demo.best_checkpoint(tmp_path) == folder / "step0000250.ckpt"
 
 
 def test_last_logged_reads_the_final_value_and_names_a_missing_key(demo, tmp_path) -> None:
