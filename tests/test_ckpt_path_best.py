@@ -2,10 +2,13 @@
 ``last.ckpt`` records (its ModelCheckpoint state), looked up in the run's checkpoint folder;
 one-line refusals when the run monitored nothing or the recorded file is gone.
 
-Each run is the tiny warping demo of ``test_run_folders`` with validation at steps 1 and 2 and
-a checkpoint after each validation (``checkpoint.every_n_train_steps: null``, as the demos),
-ranked by ``mode: max``: the run's best is then its worse validation, a checkpoint that is not
-the last one, so picking ``last.ckpt`` instead would fail the test."""
+Each run is the tiny warping demo of ``test_run_folders`` with validation at steps 1 and 2,
+checkpointed after each validation (``checkpoint.every_n_train_steps: null``, as the demos) or
+every step (``1``, as the paper stages save every 1000 steps; Lightning 2.6 defers a step's
+save to that step's validation, so the score ranks the weights it was measured on), ranked by
+``mode: max``: the run's best is then its worse
+validation, a checkpoint that is not the last one, so picking ``last.ckpt`` (or weights saved
+before their validation) instead would fail the test."""
 
 from __future__ import annotations
 
@@ -19,21 +22,21 @@ from test_run_folders import DEMO, EPE, RUN, TINY, geovit, logged
 from geovit.cli_runs import resolve_best
 from geovit.tasks.init_from import CheckpointError
 
-#: TINY with validation (and a checkpoint) after steps 1 and 2
-PER_VALIDATION = [*TINY, "--trainer.val_check_interval", "1", "--checkpoint.every_n_train_steps",
-                  "null", "--checkpoint.mode", "max"]  # fmt: skip
+#: TINY with validation after steps 1 and 2, the best by the larger EPE
+PER_VALIDATION = [*TINY, "--trainer.val_check_interval", "1", "--checkpoint.mode", "max"]
 
 
-@pytest.fixture(scope="module")
-def fitted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+@pytest.fixture(scope="module", params=["null", "1"], ids=["per_validation", "per_step"])
+def fitted(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The working folder of one tiny fit: RUN/checkpoints holds last.ckpt and the best."""
     folder = tmp_path_factory.mktemp("best")
+    every = ["--checkpoint.every_n_train_steps", request.param]
     with pytest.MonkeyPatch.context() as patch:
         patch.chdir(folder)
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            assert geovit("fit", "--config", str(DEMO), *PER_VALIDATION) == 0
+            assert geovit("fit", "--config", str(DEMO), *PER_VALIDATION, *every) == 0
         finally:
             torch.set_num_threads(threads)
     return folder
@@ -89,7 +92,7 @@ def test_a_run_that_monitored_nothing_has_no_best(
     monkeypatch.chdir(tmp_path)
     torch.set_num_threads(1)
     assert geovit("fit", "--config", str(DEMO), *PER_VALIDATION, "--checkpoint.monitor",
-                  "null") == 0  # fmt: skip
+                  "null", "--checkpoint.every_n_train_steps", "null") == 0  # fmt: skip
     capsys.readouterr()
     assert geovit("validate", "--config", str(RUN / "config.yaml"), "--ckpt_path", "best") == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
