@@ -27,8 +27,8 @@ trainer:
       init_args: {save_dir: outputs/demo, name: flow_synthetic}
 checkpoint:
   # null: save after each validation (steps 150, 300), so the best checkpoint is ranked by the
-  # validation of its own weights; a step-based save runs before that step's validation and
-  # would be ranked by the previous one
+  # validation of its own weights (a step-based save is too: Lightning defers it to that
+  # step's validation, tests/test_ckpt_path_best.py); no checkpoint between validations
   every_n_train_steps: null
   monitor: val/synthetic/epe
   mode: min
