@@ -11,14 +11,16 @@ the refinement loop with its warps) traced at one input size. Fixed at export ti
   graph, or none with ``--no-tiling``;
 * float32 arithmetic (the run's autocast precision is not exported).
 
-Inputs ``image1``, ``image2``: ``(B, 3, H, W)`` float32 RGB in [0, 1]; output
-``prediction``: ``(B, 2, H, W)`` flow or ``(B, 1, H, W)`` disparity in px, float32.
+Inputs ``image1``, ``image2``: ``(B, 3, H, W)`` float32 RGB in [0, 1], and for two-view depth
+also ``intrinsics1``, ``intrinsics2`` ``(B, 3, 3)`` (pixels of the unpadded images) and
+``pose`` ``(B, 4, 4)`` (camera 1 to camera 2), float32; output ``prediction``: ``(B, 2, H, W)``
+flow or ``(B, 1, H, W)`` disparity in px, or ``(B, 1, H, W)`` depth, float32.
 
 One formulation differs from the eager model, with the same numbers: the spatial position
 embedding, which the encoder resamples to the patch grid at run time (and caches keyed on the
 parameter's storage, which tracing cannot read), is computed once at export and stored as a
-constant of the graph. Two-view depth is not exported: its camera geometry solves a 3x3
-system per pixel (``torch.linalg.solve``), which has no ONNX operator.
+constant of the graph. (Depth's camera geometry inverts ``K1`` in closed form,
+:func:`geovit.ops.inverse_3x3`, so it needs no linear-solve operator, which ONNX lacks.)
 
 After writing, the file is run on a test pair and compared with the PyTorch model; the
 largest difference is printed and a difference above ``--tolerance`` (1e-3 px) exits 1.
@@ -42,6 +44,14 @@ logger = logging.getLogger(__name__)
 
 Format = Literal["onnx", "torchscript"]
 SUFFIX = {"onnx": ".onnx", "torchscript": ".pt"}
+#: the graph's inputs: the two images, then the depth task's cameras
+IMAGES = ("image1", "image2")
+CAMERAS = ("intrinsics1", "intrinsics2", "pose")
+
+
+def input_names(task: Any) -> tuple[str, ...]:
+    """The exported graph's input names for ``task`` (cameras for two-view depth)."""
+    return IMAGES + CAMERAS if task.target_key == "depth" else IMAGES
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -61,19 +71,22 @@ def exportable(task: Any, size: tuple[int, int], *, batch: int = 1) -> Any:
         batch: batch size of the inputs.
 
     Returns:
-        A module ``forward(image1, image2) -> (B, D, H, W)`` in eval mode whose encoder uses
-        the position table of this size as a constant (see the module notes).
+        A module ``forward(image1, image2[, intrinsics1, intrinsics2, pose]) -> (B, D, H, W)``
+        (inputs as :func:`input_names`) in eval mode whose encoder uses the position table of
+        this size as a constant (see the module notes).
 
     Raises:
-        ValueError: a depth task, or an encoder asked for more than one patch grid.
+        ValueError: a depth task with tiling (tiles would need each tile's cameras), or an
+            encoder asked for more than one patch grid.
     """
     import torch
     from torch import nn
 
-    if task.target_key == "depth":
+    names = input_names(task)
+    if len(names) > 2 and task.tiler is not None:
         raise ValueError(
-            f"{type(task).__name__}: two-view depth cannot be exported (its camera geometry "
-            "uses torch.linalg.solve, which has no ONNX operator); use geovit.load in Python"
+            f"{type(task).__name__}: a depth model is exported without tiling (its cameras "
+            "are per image, not per tile): give --no-tiling"
         )
     task = copy.deepcopy(task).cpu().eval()
     task.adaptive_stop = None  # the graph runs every step: no data-dependent stop
@@ -95,14 +108,14 @@ def exportable(task: Any, size: tuple[int, int], *, batch: int = 1) -> Any:
             self.model = task.model
             object.__setattr__(self, "task", task)
 
-        def forward(self, image1: torch.Tensor, image2: torch.Tensor) -> torch.Tensor:
-            return self.task.infer({"image1": image1, "image2": image2}).float()
+        def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+            return self.task.infer(dict(zip(names, inputs, strict=True))).float()
 
     module = Exported().eval()
-    example = torch.zeros(batch, 3, *size)
+    example = check_inputs(names, size, batch)
     encoder.spatial_pos_embed = record  # warm-up: which patch grid does this size use?
     with torch.no_grad():
-        module(example, example)
+        module(*(torch.from_numpy(array) for array in example))
     if len(tables) != 1:
         raise ValueError(f"the encoder used patch grids {sorted(tables)} at size {size}")
     (table,) = tables.values()
@@ -112,10 +125,16 @@ def exportable(task: Any, size: tuple[int, int], *, batch: int = 1) -> Any:
 
 
 def export(
-    module: Any, path: Path, fmt: Format, example: tuple[Any, Any], *, optimize: bool = False
+    module: Any,
+    path: Path,
+    fmt: Format,
+    example: tuple[Any, ...],
+    *,
+    names: tuple[str, ...] = IMAGES,
+    optimize: bool = False,
 ) -> None:
-    """Write ``module`` traced on ``example`` as ONNX (``torch.onnx.export``, dynamo) or
-    TorchScript (``torch.jit.trace``) to ``path``.
+    """Write ``module`` traced on ``example`` (tensors, one per input of ``names``) as ONNX
+    (``torch.onnx.export``, dynamo) or TorchScript (``torch.jit.trace``) to ``path``.
 
     ``optimize`` runs onnxscript's graph optimiser on the ONNX model. It is off by default:
     measured on the tiny test run at 256x736 it doubled the export time (74 s vs 33 s) and
@@ -128,16 +147,16 @@ def export(
         warnings.simplefilter("ignore")  # tracer warnings: every shape check becomes a constant
         if fmt == "onnx":
             torch.onnx.export(module, example, str(path), dynamo=True, external_data=False,
-                              optimize=optimize, input_names=["image1", "image2"],
+                              optimize=optimize, input_names=list(names),
                               output_names=["prediction"], verbose=False)  # fmt: skip
         else:
             traced = torch.jit.trace(module, example, check_trace=False)
             torch.jit.save(traced, str(path))
 
 
-def run_exported(path: Path, fmt: Format, image1: np.ndarray, image2: np.ndarray) -> np.ndarray:
-    """The exported file's prediction on ``(B,3,H,W)`` float32 inputs (onnxruntime on the
-    CPU for ONNX, ``torch.jit.load`` for TorchScript)."""
+def run_exported(path: Path, fmt: Format, *inputs: np.ndarray) -> np.ndarray:
+    """The exported file's prediction on float32 inputs, in :func:`input_names` order
+    (onnxruntime on the CPU for ONNX, ``torch.jit.load`` for TorchScript)."""
     if fmt == "onnx":
         import onnxruntime
 
@@ -146,12 +165,13 @@ def run_exported(path: Path, fmt: Format, image1: np.ndarray, image2: np.ndarray
         session = onnxruntime.InferenceSession(
             str(path), options, providers=["CPUExecutionProvider"]
         )
-        return session.run(None, {"image1": image1, "image2": image2})[0]
+        names = [graph_input.name for graph_input in session.get_inputs()]
+        return session.run(None, dict(zip(names, inputs, strict=True)))[0]
     import torch
 
     loaded = torch.jit.load(str(path), map_location="cpu")
     with torch.no_grad():
-        return loaded(torch.from_numpy(image1), torch.from_numpy(image2)).numpy()
+        return loaded(*(torch.from_numpy(array) for array in inputs)).numpy()
 
 
 def check_pair(size: tuple[int, int], batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -165,11 +185,29 @@ def check_pair(size: tuple[int, int], batch: int, seed: int = 0) -> tuple[np.nda
     return image[..., :-2, :-2].numpy(), image[..., 2:, 2:].numpy()
 
 
+def check_cameras(size: tuple[int, int], batch: int) -> tuple[np.ndarray, ...]:
+    """Cameras for the test pair: focal length = image width, principal point at the
+    centre, camera 2 moved 0.1 units right (``(B,3,3)``, ``(B,3,3)``, ``(B,4,4)`` float32)."""
+    height, width = size
+    intrinsics = np.array([[width, 0, width / 2], [0, width, height / 2], [0, 0, 1]], np.float32)
+    pose = np.eye(4, dtype=np.float32)
+    pose[0, 3] = -0.1  # camera-1 to camera-2 coordinates: camera 2 sits at x = +0.1
+    intrinsics, pose = np.repeat(intrinsics[None], batch, 0), np.repeat(pose[None], batch, 0)
+    return intrinsics, intrinsics.copy(), pose
+
+
+def check_inputs(names: tuple[str, ...], size: tuple[int, int], batch: int) -> tuple:
+    """The test inputs of a graph with ``names``: the pair, then (depth) its cameras."""
+    pair = check_pair(size, batch)
+    return pair + check_cameras(size, batch) if len(names) > len(IMAGES) else pair
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="geovit export",
-        description="Export a trained flow or stereo model as ONNX or TorchScript at a fixed "
-        "input size (and batch, iterations, tiling); the file is checked against PyTorch.",
+        description="Export a trained flow, stereo or two-view depth model as ONNX or "
+        "TorchScript at a fixed input size (and batch, iterations, tiling); the file is "
+        "checked against PyTorch.",
     )
     parser.add_argument("ckpt", type=Path, metavar="CKPT", help="checkpoint or run folder")
     parser.add_argument("--format", required=True, choices=["onnx", "torchscript"])
@@ -186,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--optimize", action="store_true",
                         help="run onnxscript's optimiser on the ONNX graph (slower)")  # fmt: skip
     parser.add_argument("--tolerance", type=float, default=1e-3,
-                        help="largest accepted difference to PyTorch (px)")  # fmt: skip
+                        help="largest accepted difference to PyTorch (px; depth: its "
+                             "units)")  # fmt: skip
     return parser
 
 
@@ -220,25 +259,27 @@ def main(argv: list[str] | None = None) -> int:
     path = args.out or Path(f"{ckpt.stem}_{args.size[0]}x{args.size[1]}{SUFFIX[args.format]}")
     import torch
 
-    image1, image2 = check_pair(args.size, args.batch_size)
-    example = (torch.from_numpy(image1), torch.from_numpy(image2))
-    export(module, path, args.format, example, optimize=args.optimize)
+    names = input_names(model.task)
+    inputs = check_inputs(names, args.size, args.batch_size)
+    example = tuple(torch.from_numpy(array) for array in inputs)
+    export(module, path, args.format, example, names=names, optimize=args.optimize)
     logger.info("wrote %s", path)
     try:
-        got = run_exported(path, args.format, image1, image2)
+        got = run_exported(path, args.format, *inputs)
     except ImportError as err:
         logger.warning("not checked against PyTorch: %s (pip install onnxruntime)", err)
         sys.stdout.write(f"wrote {path} (not checked)\n")
         return 0
-    expected = model.predict({"image1": example[0], "image2": example[1]}).numpy()
+    expected = model.predict(dict(zip(names, example, strict=True))).numpy()
     error = float(np.abs(got - expected).max())
+    unit = " depth units" if len(names) > len(IMAGES) else " px"
     sys.stdout.write(
         f"wrote {path}: {args.format}, input {args.batch_size}x3x{args.size[0]}x{args.size[1]}, "
-        f"max |exported - PyTorch| = {error:.3g} px on a test pair\n"
+        f"max |exported - PyTorch| = {error:.3g}{unit} on a test pair\n"
     )
     if not error <= args.tolerance:
         sys.stderr.write(
-            f"geovit export: the exported model differs from PyTorch by {error:.3g} px "
+            f"geovit export: the exported model differs from PyTorch by {error:.3g}{unit} "
             f"(> --tolerance {args.tolerance:g})\n"
         )
         return 1

@@ -81,13 +81,29 @@ def test_exportable_leaves_the_task_alone(tmp_path: Path) -> None:
         np.testing.assert_array_equal(module(*images).numpy(), model.flow(*images).numpy())
 
 
-def test_depth_is_refused_in_one_line(tmp_path: Path, capsys) -> None:
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_depth_exports_with_its_cameras_as_inputs(fmt: str, tmp_path: Path, capsys) -> None:
+    """Two-view depth: the graph takes the cameras after the images and gives what
+    ``geovit.load(...).depth`` gives, for cameras other than the export check's."""
+    if fmt == "onnx":
+        pytest.importorskip("onnxruntime")
     ckpt = plain_run(tmp_path / "run", "depth")
-    with pytest.raises(SystemExit) as exit_info:
-        main([str(ckpt), "--format", "onnx", "--size", "40x56"])
-    assert exit_info.value.code == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "two-view depth cannot be exported" in err
+    path = tmp_path / f"depth.{fmt}"
+    assert main([str(ckpt), "--format", fmt, "--size", "40x56", "--out", str(path)]) == 0
+    assert "depth units on a test pair" in capsys.readouterr().out
+    rng = np.random.default_rng(1)
+    image1, image2 = (rng.random((1, 3, 40, 56), dtype=np.float32) for _ in range(2))
+    intrinsics = np.array([[[60, 0, 27], [0, 62, 19], [0, 0, 1]]], np.float32)
+    pose = np.eye(4, dtype=np.float32)[None].copy()
+    pose[0, :3, 3] = (-0.2, 0.05, 0.02)
+    got = run_exported(path, fmt, image1, image2, intrinsics, intrinsics, pose)  # (1,1,40,56)
+    model = geovit.load(ckpt, output="torch")
+    batch = {"image1": image1, "image2": image2, "intrinsics1": intrinsics,
+             "intrinsics2": intrinsics, "pose": pose}  # fmt: skip
+    expected = model.predict({key: torch.from_numpy(value) for key, value in batch.items()})
+    assert got.shape == tuple(expected.shape) == (1, 1, 40, 56)
+    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-4, atol=1e-4)
+    assert float(expected.abs().max()) > 0  # a depth map, not zeros
 
 
 @pytest.mark.parametrize(

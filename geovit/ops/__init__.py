@@ -13,6 +13,7 @@ from geovit.ops.geometry import (
     disparity_to_flow,
     flow_to_depth,
     flow_to_disparity,
+    inverse_3x3,
     reproject,
 )
 from geovit.ops.grid import coords_grid, warp
@@ -32,6 +33,7 @@ __all__ = [
     "disparity_to_flow",
     "flow_to_depth",
     "flow_to_disparity",
+    "inverse_3x3",
     "mean_update_magnitude",
     "reproject",
     "upsample_bilinear",

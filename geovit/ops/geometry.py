@@ -77,6 +77,30 @@ def _check_geometry(
             )
 
 
+def inverse_3x3(matrix: Tensor) -> Tensor:
+    """Inverse of ``(..., 3, 3)`` matrices in closed form (adjugate over determinant).
+
+    Elementwise ops only, so it traces into an ONNX graph (which has no linear-solve or
+    inverse operator) and runs per matrix without a LAPACK call. For camera intrinsics (a
+    positive upper-triangular matrix) it matches ``torch.linalg.inv`` to float rounding;
+    a singular matrix gives non-finite entries.
+    """
+    r0, r1, r2 = matrix[..., 0, :], matrix[..., 1, :], matrix[..., 2, :]  # rows, (..., 3)
+    # the adjugate's columns are cross products of the rows, A adj(A) = det(A) I (written out:
+    # torch.linalg.cross has no ONNX export)
+    c0, c1, c2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)
+    adjugate = torch.stack((c0, c1, c2), dim=-1)  # (..., 3, 3)
+    det = (r0 * c0).sum(-1)  # (...,)
+    return adjugate / det[..., None, None]
+
+
+def _cross(a: Tensor, b: Tensor) -> Tensor:
+    """``a x b`` over the last dimension (size 3)."""
+    ax, ay, az = a.unbind(-1)
+    bx, by, bz = b.unbind(-1)
+    return torch.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), dim=-1)
+
+
 def _epipolar_terms(
     k1: Tensor, k2: Tensor, t_1to2: Tensor, height: int, width: int
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -91,7 +115,7 @@ def _epipolar_terms(
     pixels = coords_grid(batch, height, width, device=k1.device).reshape(batch, 2, -1)
     ones = torch.ones_like(pixels[:, :1])
     homogeneous = torch.cat((pixels, ones), dim=1)  # (B,3,N)
-    rays = torch.linalg.solve(k1, homogeneous)  # (B,3,N) K1^-1 [u,v,1], z = 1
+    rays = inverse_3x3(k1) @ homogeneous  # (B,3,N) K1^-1 [u,v,1], z = 1
     rotation, translation = t_1to2[:, :3, :3], t_1to2[:, :3, 3:]  # (B,3,3), (B,3,1)
     a = k2 @ (rotation @ rays)  # (B,3,N)
     b = k2 @ translation  # (B,3,1)
