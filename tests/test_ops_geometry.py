@@ -10,6 +10,7 @@ from geovit.ops import (
     disparity_to_flow,
     flow_to_depth,
     flow_to_disparity,
+    inverse_3x3,
     reproject,
 )
 from geovit.ops.geometry import inverse_depth_to_flow
@@ -255,3 +256,15 @@ def test_inverse_depth_to_flow_rejects_two_channels() -> None:
         inverse_depth_to_flow(
             torch.zeros(1, 2, 4, 4), intrinsics(), intrinsics(), torch.eye(4)[None]
         )
+
+
+def test_inverse_3x3_equals_linalg_inv() -> None:
+    generator = torch.Generator().manual_seed(0)
+    matrices = torch.randn(4, 5, 3, 3, dtype=torch.float64, generator=generator)
+    matrices += 3 * torch.eye(3, dtype=torch.float64)  # well conditioned
+    torch.testing.assert_close(inverse_3x3(matrices), torch.linalg.inv(matrices))
+    intrinsics = torch.tensor([[[720.0, 0.5, 611.5], [0.0, 718.0, 183.25], [0.0, 0.0, 1.0]]])
+    product = inverse_3x3(intrinsics) @ intrinsics
+    torch.testing.assert_close(product, torch.eye(3)[None], atol=1e-6, rtol=0)
+    singular = torch.tensor([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]])
+    assert not torch.isfinite(inverse_3x3(singular)).all()
