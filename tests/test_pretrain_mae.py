@@ -57,6 +57,8 @@ def test_random_mask_per_slot_ratios() -> None:
         ({"mask_ratio": 1.0}, "mask_ratio must be in"),
         ({"mask_ratios": [1.0, 1.0]}, "at least one slot"),
         ({"pos_init": "zeros"}, "pos_init must be"),
+        ({"pred_frames": 3}, "pred_frames=3 must be a multiple of the 2 temporal slots"),
+        ({"pred_frames": 1}, "between 2 and frames=4"),
     ],
 )
 def test_bad_options_are_refused(kwargs: dict, message: str) -> None:
@@ -175,3 +177,26 @@ def test_sincos_pos_init_is_maes_2d_table() -> None:
     torch.testing.assert_close(sincos_2d(h, w, 48).float(), mvd)
     plain = tiny()
     assert plain.encoder.pos_embed_spatial.std().item() < 0.05  # trunc-normal 0.02
+
+
+def test_pred_frames_predicts_mae_sts_frames_only() -> None:
+    """mae_st's pred_t_dim: 4-frame clips, tubelet 2, 2 frames predicted = frames 0 and 3
+    (``linspace(0, 3, 2)``), one per token; the loss is the masked MSE against exactly them."""
+    mae = tiny(pred_frames=2, mask_ratio=0.5).eval()
+    assert mae.pred_index.tolist() == [0, 3] and mae.pred_tubelet == 1
+    assert mae.decoder_pred.out_features == 1 * P * P * 3
+    clip = torch.rand(2, 4, 3, GRID[0] * P, GRID[1] * P, generator=torch.Generator().manual_seed(3))
+    out = mae(clip, generator=torch.Generator().manual_seed(0))
+    chosen = mae.normalise(clip)[:, [0, 3]]  # (B, 2, 3, H, W)
+    target = patchify(chosen, P, 1)
+    target = (target - target.mean(-1, keepdim=True)) / (target.var(-1, keepdim=True) + 1e-6) ** 0.5
+    torch.testing.assert_close(out.target, target)
+    per_token = (out.pred - target).pow(2).mean(-1)
+    torch.testing.assert_close(out.loss, (per_token * out.mask.mask).sum() / out.mask.mask.sum())
+    masked, recon = mae.reconstruction(clip, out)
+    assert masked.shape == recon.shape == (2, 2, 3, GRID[0] * P, GRID[1] * P)
+    keep = out.mask.mask[0].reshape(2, *GRID) == 0  # slot, row, column visible
+    slot, row, col = (int(i) for i in torch.nonzero(keep)[0])
+    cell = (slice(row * P, (row + 1) * P), slice(col * P, (col + 1) * P))
+    torch.testing.assert_close(recon[0, slot, :, cell[0], cell[1]],
+                               clip[0, [0, 3][slot], :, cell[0], cell[1]])  # fmt: skip

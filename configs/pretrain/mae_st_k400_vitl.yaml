@@ -12,9 +12,7 @@
 # Rate: main_pretrain.py sets lr = blr * eff_batch_size / 256 with eff_batch_size =
 # batch_size * accum_iter * world_size, which counts videos, not repeated clips:
 # 1.6e-3 (PRETRAIN.md --blr) * (2 * 8 * 8) / 256 = 8.0e-4.
-# Not reproduced: --pred_t_dim 8 (PRETRAIN.md: the decoder predicts 8 of the 16 frames, one per
-# tubelet); PretrainTask's decoder predicts both frames of every tubelet. mae_st's Kinetics
-# loader first rescales the short side to a random 256-320 px (train_jitter_scales); the data
+# Not reproduced: mae_st's Kinetics loader first rescales the short side to a random 256-320 px (train_jitter_scales); the data
 # module's random resized crop (area 0.5-1, aspect 0.75-1.33, main_pretrain.py's
 # jitter_scales_relative / jitter_aspect_relative) works on the decoded frames directly.
 seed_everything: 0  # main_pretrain.py --seed 0
@@ -46,6 +44,7 @@ model:
     decoder_depth: 4  # PRETRAIN.md --decoder_depth 4
     decoder_num_heads: 16  # main_pretrain.py --decoder_num_heads 16
     norm_pix_loss: true  # PRETRAIN.md --norm_pix_loss
+    pred_frames: 8  # PRETRAIN.md --pred_t_dim 8: 8 of the 16 frames predicted, one per tubelet
     lr: 8.0e-4  # 1.6e-3 * 128 / 256 (see above)
     min_lr: 0.0  # main_pretrain.py --min_lr 0
     weight_decay: 0.05  # main_pretrain.py --weight_decay 0.05 (none on biases / 1-D weights)

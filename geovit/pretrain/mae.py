@@ -19,8 +19,10 @@ statistics. Pretraining-only parts are named as MAE_st names them (``patch_embed
 :meth:`MaskedVideoAutoencoder.sync_encoder` sets them from the tubelet kernel (summed over
 time) and the temporal table (each half averaged), the loader's adaptation.
 
-Difference from mae_st kept on purpose: the decoder predicts every frame of a tubelet
-(mae_st's ``pred_t_dim=8`` of 16 frames predicts one frame per tubelet of 2).
+``pred_frames`` is mae_st's ``pred_t_dim``: the decoder predicts that many of the clip's
+frames, picked as mae_st picks them (``linspace(0, T-1, pred_frames)``, rounded down), and the
+target of each token is its share of them (mae_st's recipe: 8 of 16 frames, one per tubelet of
+2). The default (None) predicts every frame.
 """
 
 from __future__ import annotations
@@ -97,6 +99,9 @@ class MaskedVideoAutoencoder(nn.Module):
         decoder_embed_dim, decoder_depth, decoder_num_heads: decoder size (MAE_st's
             recipe: 512, 4, 16).
         norm_pix_loss: target = per-token normalised pixels (MAE_st's recipe: on).
+        pred_frames: MAE_st's ``pred_t_dim``: the decoder predicts only this many of the ``T``
+            frames, picked evenly (``linspace(0, T-1, pred_frames)``), ``pred_frames / S`` per
+            token (MAE_st's recipe: 8 of 16, one frame per tubelet of 2); None predicts all.
         pos_init: how the encoder's and the decoder's spatial tables start: ``"trunc_normal"``
             (std 0.02, MAE_st's learned tables) or ``"sincos"`` (the 2D sin-cos table that image
             MAE keeps fixed: half the channels encode the column, half the row; still learned
@@ -116,6 +121,7 @@ class MaskedVideoAutoencoder(nn.Module):
         decoder_depth: int = 4,
         decoder_num_heads: int = 16,
         norm_pix_loss: bool = True,
+        pred_frames: int | None = None,
         pos_init: PosInit = "trunc_normal",
     ) -> None:
         super().__init__()
@@ -136,6 +142,20 @@ class MaskedVideoAutoencoder(nn.Module):
         self.encoder = encoder
         self.frames, self.tubelet = frames, tubelet
         self.slots = frames // tubelet
+        pred_frames = frames if pred_frames is None else pred_frames
+        if not (self.slots <= pred_frames <= frames and pred_frames % self.slots == 0):
+            raise ValueError(
+                f"pred_frames={pred_frames} must be a multiple of the {self.slots} temporal "
+                f"slots (frames / tubelet) between {self.slots} and frames={frames}, so that "
+                "every token predicts the same number of frames"
+            )
+        self.pred_frames = pred_frames
+        #: frames each token predicts (MAE_st's t_pred_patch_size)
+        self.pred_tubelet = pred_frames // self.slots
+        #: the predicted frames' indices into the clip, (pred_frames,)
+        self.register_buffer(
+            "pred_index", torch.linspace(0, frames - 1, pred_frames).long(), persistent=False
+        )
         self.grid = encoder.pretrain_grid
         hw = self.grid[0] * self.grid[1]
         check_ratios(mask_ratio, mask_ratios, self.slots)
@@ -168,7 +188,7 @@ class MaskedVideoAutoencoder(nn.Module):
             for _ in range(decoder_depth)
         )
         self.decoder_norm = norm_layer(d)
-        self.decoder_pred = nn.Linear(d, tubelet * p * p * 3)
+        self.decoder_pred = nn.Linear(d, self.pred_tubelet * p * p * 3)
         self._init_weights()
         if pos_init == "sincos":
             with torch.no_grad():
@@ -262,9 +282,9 @@ class MaskedVideoAutoencoder(nn.Module):
             cls = (self.encoder.cls_token + self.pos_embed_class).expand(batch, -1, -1)
             visible, prefix = torch.cat([cls, visible], dim=1), 1  # (B, 1+K, C)
         latent = self.encoder.encode_tokens(visible)[:, prefix:]  # (B, K, C)
-        pred = self._decode(latent, index, length)  # (B, L, u*p*p*3)
+        pred = self._decode(latent, index, length)  # (B, L, u'*p*p*3), u' = pred_tubelet
 
-        target = patchify(x, self.encoder.patch_size, self.tubelet)
+        target = patchify(self.predicted_frames(x), self.encoder.patch_size, self.pred_tubelet)
         mean = var = None
         if self.norm_pix_loss:
             target, mean, var = normalise_patches(target, NORM_PIX_EPS)
@@ -287,16 +307,21 @@ class MaskedVideoAutoencoder(nn.Module):
             full = block(full)
         return self.decoder_pred(self.decoder_norm(full))[:, prefix:]
 
+    def predicted_frames(self, clip: Tensor) -> Tensor:
+        """The frames the decoder predicts: ``(B, T, ...)`` -> ``(B, pred_frames, ...)``."""
+        return clip if self.pred_frames == self.frames else clip[:, self.pred_index]
+
     @torch.no_grad()
     def reconstruction(self, clip: Tensor, out: MAEOutput) -> tuple[Tensor, Tensor]:
-        """Pictures of a pass: ``(masked, reconstructed)`` clips ``(B, T, 3, H, W)`` in [0, 1].
+        """Pictures of a pass: ``(masked, reconstructed)`` clips ``(B, T', 3, H, W)`` in
+        [0, 1] of the predicted frames (``T' = pred_frames``, :meth:`predicted_frames`).
 
         ``masked``: the input with masked tubelets grey (0.5). ``reconstructed``: the visible
         tubelets from the input, the masked ones from the prediction; a ``norm_pix_loss``
         prediction is turned back into pixels with each token's true mean and variance (as
         MAE's visualisation does), then un-normalised with the encoder's statistics.
         """
-        p, u = self.encoder.patch_size, self.tubelet
+        p, u = self.encoder.patch_size, self.pred_tubelet
         pred = out.pred.float()
         if out.mean is not None and out.var is not None:
             pred = pred * (out.var + NORM_PIX_EPS) ** 0.5 + out.mean
@@ -304,7 +329,7 @@ class MaskedVideoAutoencoder(nn.Module):
         pred = pred * self.encoder.pixel_std + self.encoder.pixel_mean
         keep = 1.0 - out.mask.mask  # (B, L), 1 = visible
         shown = unpatchify(keep[..., None].expand(-1, -1, u * p * p * 3), p, u, self.grid)
-        clip = clip.float()
+        clip = self.predicted_frames(clip).float()
         masked = clip * shown + 0.5 * (1 - shown)
         recon = clip * shown + pred * (1 - shown)
         return masked.clamp(0, 1), recon.clamp(0, 1)

@@ -54,7 +54,8 @@ class PretrainTask(L.LightningModule):
             the clips' ``H/p x W/p``; ``pixel_mean``/``pixel_std`` must be the export
             format's: MAE_st's 0.45 / 0.225, image MAE's ImageNet values).
         frames, tubelet, mask_ratio, mask_ratios, decoder_embed_dim, decoder_depth,
-            decoder_num_heads, norm_pix_loss, pos_init: see :class:`MaskedVideoAutoencoder`.
+            decoder_num_heads, norm_pix_loss, pred_frames, pos_init: see
+            :class:`MaskedVideoAutoencoder`.
         lr: peak (absolute) learning rate; mae_st: ``blr * batch / 256``.
         min_lr: the cosine's floor (mae_st: 0).
         weight_decay: AdamW weight decay on the weight matrices and tables.
@@ -81,6 +82,7 @@ class PretrainTask(L.LightningModule):
         decoder_depth: int = 4,
         decoder_num_heads: int = 16,
         norm_pix_loss: bool = True,
+        pred_frames: int | None = None,
         pos_init: PosInit = "trunc_normal",
         lr: float = 1.6e-3,
         min_lr: float = 0.0,
@@ -129,7 +131,7 @@ class PretrainTask(L.LightningModule):
             encoder=encoder, frames=frames, tubelet=tubelet, mask_ratio=mask_ratio,
             mask_ratios=mask_ratios, decoder_embed_dim=decoder_embed_dim,
             decoder_depth=decoder_depth, decoder_num_heads=decoder_num_heads,
-            norm_pix_loss=norm_pix_loss, pos_init=pos_init,
+            norm_pix_loss=norm_pix_loss, pred_frames=pred_frames, pos_init=pos_init,
         )  # fmt: skip
         self.export_format: ExportFormat = fmt
         self.lr, self.min_lr, self.weight_decay = lr, min_lr, weight_decay
@@ -189,7 +191,8 @@ class PretrainTask(L.LightningModule):
         if self.trainer.global_rank != 0:
             return
         masked, recon = self.mae.reconstruction(frames[:1], out_first(out))
-        picture = reconstruction_grid(frames[0], masked[0], recon[0])
+        original = self.mae.predicted_frames(frames[:1])[0]
+        picture = reconstruction_grid(original, masked[0], recon[0])
         log_picture(self.trainer, key=f"{stage}/reconstruction", picture=picture,
                     filename=f"{stage}_reconstruction_step{self.global_step:07d}.png",
                     step=self.global_step)  # fmt: skip
