@@ -5,8 +5,11 @@ A thin face over :func:`geovit.load` and :class:`~geovit.writers.PredictionWrite
 * INPUT is two images (one pair), a folder of frames or a video file (consecutive pairs, as
   :class:`~datamodules.frames.FramePairs` reads them) for a flow model, or a stereo folder
   with ``left/`` and ``right/`` (or two images, left then right) for a stereo model.
-* For each pair, ``DIR/<id>.flo`` (flow) or ``DIR/<id>.pfm`` (disparity; ``--format png``:
-  KITTI 16-bit PNG) and ``DIR/<id>_colour.png``; ``<id>`` is the first image's file stem, or
+* A two-view depth model takes two images and ``--cameras FILE``: a YAML or JSON mapping with
+  ``intrinsics1`` (3x3, pixels), ``intrinsics2`` (3x3; default ``intrinsics1``) and ``pose``
+  (4x4, camera-1 to camera-2 coordinates), as the DeMoN data module gives them.
+* For each pair, ``DIR/<id>.flo`` (flow) or ``DIR/<id>.pfm`` (disparity, depth; ``--format
+  png``: KITTI 16-bit PNG) and ``DIR/<id>_colour.png``; ``<id>`` is the first image's file stem, or
   ``frame_NNNNNN`` (0-based frame number) for a video.
 * ``--video OUT.mp4``: a side-by-side video (first frame | colour estimate) at the input
   video's frame rate (``--fps`` for frames and folders, default 10), OpenCV ``mp4v``.
@@ -43,8 +46,11 @@ class ImagePair:
         ValueError: the images differ in size (the message names both files and sizes).
     """
 
-    def __init__(self, first: Path, second: Path) -> None:
+    def __init__(
+        self, first: Path, second: Path, cameras: dict[str, np.ndarray] | None = None
+    ) -> None:
         self.paths = (first, second)
+        self.cameras = cameras or {}
 
     def __len__(self) -> int:
         return 1
@@ -59,18 +65,69 @@ class ImagePair:
                 f"INPUT {self.paths[0]} is {h1}x{w1} but {self.paths[1]} is {h2}x{w2}: "
                 "the two images of a pair must have one size"
             )
-        return {"image1": images[0], "image2": images[1], "meta": {"id": self.paths[0].stem}}
+        sample = {"image1": images[0], "image2": images[1], "meta": {"id": self.paths[0].stem}}
+        return {**sample, **self.cameras}
 
 
-def pair_source(inputs: list[Path], kind: str, stride: int) -> Any:
-    """The pairs of ``inputs`` for a model predicting ``kind`` (flow or disparity)."""
+#: the cameras of a depth pair: key -> matrix shape
+CAMERA_SHAPES = {"intrinsics1": (3, 3), "intrinsics2": (3, 3), "pose": (4, 4)}
+
+
+def read_cameras(path: Path) -> dict[str, np.ndarray]:
+    """``--cameras FILE``: ``intrinsics1``, ``intrinsics2`` (default: ``intrinsics1``) and
+    ``pose`` as float32 ``(3,3)``, ``(3,3)``, ``(4,4)`` arrays (module docstring).
+
+    Raises:
+        ValueError: unreadable YAML/JSON, a missing or extra key, a matrix of another shape,
+            non-finite entries, or a last row other than ``0 0 1`` / ``0 0 0 1`` (named).
+    """
+    import yaml
+
+    try:
+        content = yaml.safe_load(path.read_text())  # JSON is YAML
+    except (OSError, yaml.YAMLError) as err:
+        raise ValueError(f"--cameras {path}: cannot read it as YAML/JSON ({err})") from err
+    if not isinstance(content, dict):
+        raise ValueError(f"--cameras {path}: expected a mapping with {', '.join(CAMERA_SHAPES)}")
+    unknown = sorted(set(content) - set(CAMERA_SHAPES))
+    if unknown:
+        raise ValueError(f"--cameras {path}: unknown key(s) {unknown}; expected "
+                         f"{', '.join(CAMERA_SHAPES)}")  # fmt: skip
+    content.setdefault("intrinsics2", content.get("intrinsics1"))
+    cameras = {}
+    for key, shape in CAMERA_SHAPES.items():
+        if content.get(key) is None:
+            raise ValueError(f"--cameras {path}: {key} is missing")
+        try:
+            matrix = np.asarray(content[key], dtype=np.float32)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"--cameras {path}: {key} is not a matrix of numbers") from err
+        if matrix.shape != shape or not np.isfinite(matrix).all():
+            raise ValueError(f"--cameras {path}: {key} must be a finite {shape[0]}x{shape[1]} "
+                             f"matrix, got shape {matrix.shape}")  # fmt: skip
+        last = np.eye(shape[0], dtype=np.float32)[-1]
+        if not np.array_equal(matrix[-1], last):
+            wanted = " ".join(str(int(v)) for v in last)
+            raise ValueError(f"--cameras {path}: the last row of {key} must be {wanted}, got "
+                             f"{matrix[-1].tolist()}")  # fmt: skip
+        cameras[key] = matrix
+    return cameras
+
+
+def pair_source(
+    inputs: list[Path], kind: str, stride: int, cameras: Path | None = None
+) -> Any:
+    """The pairs of ``inputs`` for a model predicting ``kind`` (flow, disparity or depth;
+    depth needs ``cameras``, the ``--cameras`` file)."""
     from datamodules.frames import FramePairs
 
-    if kind == "depth":
+    if kind == "depth" and (cameras is None or len(inputs) != 2):
         raise ValueError(
-            "CKPT is a two-view depth model, which needs the cameras of each pair: call "
-            "geovit.load(CKPT).depth(image1, image2, K1, K2, pose) from Python"
+            "CKPT is a two-view depth model, which needs the cameras of the pair: give two "
+            "images and --cameras FILE (intrinsics1, intrinsics2, pose; see geovit infer --help)"
         )
+    if kind != "depth" and cameras is not None:
+        raise ValueError(f"--cameras is for two-view depth models; CKPT predicts {kind}")
     for path in inputs:
         if not path.exists():
             raise ValueError(f"INPUT {path} does not exist")
@@ -78,7 +135,7 @@ def pair_source(inputs: list[Path], kind: str, stride: int) -> Any:
         for path in inputs:
             if not path.is_file():
                 raise ValueError(f"INPUT {path}: two inputs must be two image files")
-        return ImagePair(*inputs)
+        return ImagePair(*inputs, read_cameras(cameras) if cameras is not None else None)
     (source,) = inputs
     stereo_folder = source.is_dir() and ((source / "left").is_dir() or (source / "right").is_dir())
     if kind == "flow" and stereo_folder:
@@ -191,6 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="raw format (auto: .flo for flow, .pfm for disparity)")  # fmt: skip
     parser.add_argument("--max-radius", type=float,
                         help="flow magnitude (px) of full colour, shared by all pairs")  # fmt: skip
+    parser.add_argument("--cameras", type=Path,
+                        help="depth models: YAML/JSON with intrinsics1, intrinsics2 (3x3 px) "
+                             "and pose (4x4, camera 1 -> 2) of the pair")  # fmt: skip
     return parser
 
 
@@ -234,7 +294,7 @@ def run(args: argparse.Namespace) -> tuple[int, int, SideBySide | None]:
                  iters=args.iters, tiling=not args.no_tiling)  # fmt: skip
     if args.format == "flo" and model.kind != "flow":
         raise ValueError(f"--format flo stores optical flow; CKPT predicts {model.kind}")
-    source = pair_source(list(args.inputs), model.kind, args.stride)
+    source = pair_source(list(args.inputs), model.kind, args.stride, args.cameras)
     writer = PredictionWriter(str(args.out), format=args.format, max_radius=args.max_radius)
     suffix = args.format if args.format != "auto" else ("flo" if model.kind == "flow" else "pfm")
 
@@ -259,6 +319,8 @@ def run(args: argparse.Namespace) -> tuple[int, int, SideBySide | None]:
                     pairs = [model.images(s["image1"], s["image2"])[:2] for s in samples]
                     batch = {"image1": _cat([p[0] for p in pairs]),
                              "image2": _cat([p[1] for p in pairs])}  # fmt: skip
+                    for key in CAMERA_SHAPES.keys() & samples[0].keys():  # depth
+                        batch[key] = _stack([s[key] for s in samples])
                     for estimate, sample in zip(model.predict(batch), samples, strict=True):
                         writer.write_sample(estimate, sample["meta"]["id"])
                     written += len(samples)
@@ -279,3 +341,9 @@ def _cat(tensors: list) -> Any:
     import torch
 
     return torch.cat(tensors)  # (B, 3, H, W), contiguous
+
+
+def _stack(arrays: list[np.ndarray]) -> Any:
+    import torch
+
+    return torch.from_numpy(np.stack(arrays))  # (B, ...) float32

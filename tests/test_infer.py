@@ -200,6 +200,34 @@ def test_stereo_folder_writes_disparity(tmp_path: Path, fmt: str) -> None:
     np.testing.assert_array_equal(colour, scalar_to_rgb(expected))
 
 
+CAMERAS = {"intrinsics1": [[60.0, 0.0, 27.5], [0.0, 60.0, 19.5], [0.0, 0.0, 1.0]],
+           "pose": [[1.0, 0.0, 0.0, -0.2], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.05],
+                    [0.0, 0.0, 0.0, 1.0]]}  # fmt: skip
+
+
+@pytest.mark.parametrize("suffix", [".yaml", ".json"])
+def test_depth_pair_with_cameras_writes_the_apis_depth(tmp_path: Path, suffix: str) -> None:
+    import json
+
+    import yaml
+
+    ckpt = plain_run(tmp_path / "run", "depth")
+    io.write_image(tmp_path / "a.png", image(1))
+    io.write_image(tmp_path / "b.png", image(2))
+    cameras = tmp_path / f"cameras{suffix}"
+    dump = json.dumps if suffix == ".json" else yaml.safe_dump
+    cameras.write_text(dump(CAMERAS))  # intrinsics2 left out: intrinsics1
+    infer(ckpt, tmp_path / "a.png", tmp_path / "b.png", "--cameras", cameras,
+          "--out", tmp_path / "out")  # fmt: skip
+    k = np.asarray(CAMERAS["intrinsics1"], np.float32)
+    pose = np.asarray(CAMERAS["pose"], np.float32)
+    expected = geovit.load(ckpt).depth(image(1), image(2), k, k, pose)  # (H, W)
+    got = io.read_pfm(tmp_path / "out" / "a.pfm")
+    np.testing.assert_array_equal(got, expected)
+    assert float(np.abs(expected).max()) > 0
+    assert (tmp_path / "out" / "a_colour.png").is_file()
+
+
 def test_geovit_lists_and_runs_infer(flow_ckpt: Path, tmp_path: Path, capsys) -> None:
     assert geovit_main(["--help"]) == 0
     assert "infer" in capsys.readouterr().out
@@ -242,7 +270,33 @@ def bad(tmp: Path, case: str, flow_ckpt: Path) -> tuple[list[object], str]:
         return [flow_ckpt, tmp / "pair"], "is a stereo folder (left/, right/) but CKPT is an opt"
     if case == "depth model":
         return [plain_run(tmp / "depth", "depth"), tmp / "a.png", tmp / "a.png"], (
-            "two-view depth model, which needs the cameras"
+            "two-view depth model, which needs the cameras of the pair: give two images and "
+            "--cameras FILE"
+        )
+    if case.startswith("cameras:"):
+        cameras = tmp / "cameras.yaml"
+        import yaml
+
+        broken = {
+            "cameras: no pose": {"intrinsics1": CAMERAS["intrinsics1"]},
+            "cameras: K of another shape": {**CAMERAS, "intrinsics1": [[1, 0], [0, 1]]},
+            "cameras: unknown key": {**CAMERAS, "extrinsics": 1},
+            "cameras: pose last row": {**CAMERAS, "pose": [[1, 0, 0, 0]] * 4},
+        }[case]
+
+        cameras.write_text(yaml.safe_dump(broken))
+        ckpt = plain_run(tmp / "depth", "depth")
+        return [ckpt, tmp / "a.png", tmp / "a.png", "--cameras", cameras], {
+            "cameras: no pose": f"--cameras {cameras}: pose is missing",
+            "cameras: K of another shape": "intrinsics1 must be a finite 3x3 matrix, got shape "
+                                           "(2, 2)",
+            "cameras: unknown key": "unknown key(s) ['extrinsics']",
+            "cameras: pose last row": "the last row of pose must be 0 0 0 1, got [1.0, 0.0",
+        }[case]  # fmt: skip
+    if case == "cameras for flow":
+        (tmp / "c.yaml").write_text("{}")
+        return [flow_ckpt, tmp / "a.png", tmp / "a.png", "--cameras", tmp / "c.yaml"], (
+            "--cameras is for two-view depth models; CKPT predicts flow"
         )
     if case == "missing input":
         return [flow_ckpt, tmp / "nope"], f"INPUT {tmp / 'nope'} does not exist"
@@ -252,7 +306,9 @@ def bad(tmp: Path, case: str, flow_ckpt: Path) -> tuple[list[object], str]:
 @pytest.mark.parametrize(
     "case",
     ["unreadable image", "sizes differ", "video does not open", "no config", "no right/",
-     "stereo folder for flow", "depth model", "missing input"],
+     "stereo folder for flow", "depth model", "missing input", "cameras: no pose",
+     "cameras: K of another shape", "cameras: unknown key", "cameras: pose last row",
+     "cameras for flow"],
 )  # fmt: skip
 def test_bad_input_is_one_line_naming_it(
     case: str, flow_ckpt: Path, tmp_path: Path, capsys: pytest.CaptureFixture
