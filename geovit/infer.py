@@ -224,8 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="geovit infer",
         description="Run a trained model on two images, a folder of frames, a video or a "
-        "stereo folder (left/, right/): raw estimates (.flo / .pfm / 16-bit .png) and a colour "
-        "PNG per pair, optionally a side-by-side video.",
+        "stereo folder (left/, right/), or a depth model on two images with --cameras: raw "
+        "estimates (.flo / .pfm / 16-bit .png) and a colour PNG per pair, optionally a "
+        "side-by-side video.",
     )
     parser.add_argument("ckpt", type=Path, metavar="CKPT", help="checkpoint or run folder")
     parser.add_argument("inputs", type=Path, nargs="+", metavar="INPUT",
