@@ -44,14 +44,15 @@ logger = logging.getLogger(__name__)
 
 Format = Literal["onnx", "torchscript"]
 SUFFIX = {"onnx": ".onnx", "torchscript": ".pt"}
-#: the graph's inputs: the two images, then the depth task's cameras
+#: the graph's inputs: the two images, then (depth) the cameras, ``geovit.geometry.CAMERA_SHAPES``
 IMAGES = ("image1", "image2")
-CAMERAS = ("intrinsics1", "intrinsics2", "pose")
 
 
 def input_names(task: Any) -> tuple[str, ...]:
     """The exported graph's input names for ``task`` (cameras for two-view depth)."""
-    return IMAGES + CAMERAS if task.target_key == "depth" else IMAGES
+    from geovit.geometry import CAMERA_SHAPES
+
+    return IMAGES + tuple(CAMERA_SHAPES) if task.target_key == "depth" else IMAGES
 
 
 def parse_size(text: str) -> tuple[int, int]:

@@ -44,6 +44,12 @@ from geovit.ops import depth_to_flow, flow_to_depth
 from geovit.ops.geometry import inverse_depth_to_flow
 
 DepthParameterisation = Literal["displacement", "inverse_depth", "depth"]
+#: a depth batch's camera keys and each matrix's shape (per sample; batched: ``(B, *shape)``)
+CAMERA_SHAPES: dict[str, tuple[int, int]] = {
+    "intrinsics1": (3, 3),
+    "intrinsics2": (3, 3),
+    "pose": (4, 4),
+}
 
 
 @dataclass

@@ -69,10 +69,6 @@ class ImagePair:
         return {**sample, **self.cameras}
 
 
-#: the cameras of a depth pair: key -> matrix shape
-CAMERA_SHAPES = {"intrinsics1": (3, 3), "intrinsics2": (3, 3), "pose": (4, 4)}
-
-
 def read_cameras(path: Path) -> dict[str, np.ndarray]:
     """``--cameras FILE``: ``intrinsics1``, ``intrinsics2`` (default: ``intrinsics1``) and
     ``pose`` as float32 ``(3,3)``, ``(3,3)``, ``(4,4)`` arrays (module docstring).
@@ -82,6 +78,8 @@ def read_cameras(path: Path) -> dict[str, np.ndarray]:
             non-finite entries, or a last row other than ``0 0 1`` / ``0 0 0 1`` (named).
     """
     import yaml
+
+    from geovit.geometry import CAMERA_SHAPES
 
     try:
         content = yaml.safe_load(path.read_text())  # JSON is YAML
@@ -288,6 +286,7 @@ def run(args: argparse.Namespace) -> tuple[int, int, SideBySide | None]:
     from rich.progress import Progress
 
     from geovit.api import load
+    from geovit.geometry import CAMERA_SHAPES
     from geovit.io import read_image
     from geovit.writers import PredictionWriter
 
@@ -320,7 +319,7 @@ def run(args: argparse.Namespace) -> tuple[int, int, SideBySide | None]:
                     pairs = [model.images(s["image1"], s["image2"])[:2] for s in samples]
                     batch = {"image1": _cat([p[0] for p in pairs]),
                              "image2": _cat([p[1] for p in pairs])}  # fmt: skip
-                    for key in CAMERA_SHAPES.keys() & samples[0].keys():  # depth
+                    for key in CAMERA_SHAPES.keys() & samples[0].keys():  # depth only
                         batch[key] = _stack([s[key] for s in samples])
                     for estimate, sample in zip(model.predict(batch), samples, strict=True):
                         writer.write_sample(estimate, sample["meta"]["id"])
